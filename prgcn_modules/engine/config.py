@@ -94,7 +94,13 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class OptimConfig:
-    """Adam as the paper: lr 1e-4, multiplied by ``lr_decay`` once at ``lr_decay_at`` x epochs."""
+    """Adam as the paper: lr 1e-4, multiplied by ``lr_decay`` once at ``lr_decay_at`` x epochs.
+
+    ``schedule="cosine"`` instead decays the rate along a half cosine to 0 over the run, and
+    ``warmup_steps`` ramps it up linearly over the first steps (both: what a short, budgeted run
+    needs, see :func:`prgcn_modules.engine.train.learning_rate_factor`). With a time budget the
+    run's progress is the larger of its share of the steps and its share of the budget.
+    """
 
     lr: float = 1e-4  # generator (PRN, MMF-GCN, heads, texture encoder) learning rate
     discriminator_lr: float = 1e-4  # PointDiscriminator learning rate
@@ -103,6 +109,8 @@ class OptimConfig:
     lr_decay: float = 0.3  # the paper's decay factor
     lr_decay_at: float = 0.5  # fraction of train.epochs at which the decay happens ("half")
     grad_clip_norm: float | None = None  # clip the generator's gradient norm; None: no clipping
+    schedule: str = "step"  # "step": the paper's one decay; "cosine": half cosine to 0
+    warmup_steps: int = 0  # linear warm-up of the rate over this many steps (0: none)
 
 
 @dataclass(frozen=True)
@@ -142,6 +150,7 @@ class TrainConfig:
     deterministic: bool = False  # bitwise reproducible, across processes too (slower; train.py)
     frozen_norm: bool = False  # BatchNorm layers in eval mode (frozen statistics); see train.py
     eval_at_end: bool = True  # evaluate on data.eval_split after the last epoch
+    val_samples: int = 0  # score this many eval-split samples after every epoch (curves); 0: off
     optim: OptimConfig = field(default_factory=OptimConfig)
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
 

@@ -28,7 +28,10 @@ from .runlog import format_seconds, format_table
 
 __all__ = ["DEMO_CONFIG", "QUICK_CONFIG", "DemoResult", "demo_config", "run_demo"]
 
-# A small but complete PR-GCN (PRN, MMF-GCN, texture encoder, pose heads) on small images.
+# A small but complete PR-GCN (PRN, MMF-GCN, texture encoder, pose heads) on small images,
+# trained on its time budget: epochs are short (max_steps_per_epoch) so that the validation
+# curve has points, and there are more of them than the budget allows, so the budget ends the
+# run. Each choice below was measured (docs/engine.md, "Learning in a CPU budget").
 DEMO_CONFIG: dict[str, Any] = {
     "output_dir": "out/demo",
     "model": {
@@ -36,30 +39,32 @@ DEMO_CONFIG: dict[str, Any] = {
         "num_refined_samples": 64,  # FPS samples of the refined cloud (paper 100)
         "k": 16,  # graph neighbours (paper 30)
         "fused_channels": [256, 256],  # T widths (d = 256)
+        "texture_size": 64,  # every crop resized to 64 x 64: one encoder call per batch
     },
     "data": {
         "num_points": 100,  # N as the paper
         "num_model_points": 200,
         "num_gt_points": 256,
         "synth": {
-            "num_scenes": 12,
+            "num_scenes": 100,  # 75 train scenes x 8 frames x 4 objects = 2,400 samples
             "frames_per_scene": 8,
             "seed": 0,
             "options": {"width": 320, "height": 240, "objects_per_frame": 4},
         },
     },
     "train": {
-        "epochs": 12,
-        "batch_size": 8,
+        "epochs": 1000,  # more than the budget allows: the budget ends the run
+        "max_steps_per_epoch": 40,  # an "epoch" of 640 samples, then a validation point
+        "batch_size": 16,
         "prn_batch_size": 16,
-        "schedule": {"prn_epochs": 2, "alternate_epochs": 2, "alternate_every": 1},
-        "time_budget_s": 450.0,  # stop after the step that crosses it, then evaluate
-        "checkpoint_every_steps": 0,  # at epoch ends and at the budget (250 MB each)
+        "time_budget_s": 400.0,  # stop after the step that crosses it, then evaluate
+        "checkpoint_every_steps": 0,  # at epoch ends and at the budget
         "keep_last": 1,
         "log_every_steps": 10,
-        "optim": {"lr": 3e-4},  # the paper's 1e-4 is for days of training; a short run needs more
+        "val_samples": 96,
+        "optim": {"lr": 1e-3, "schedule": "cosine", "warmup_steps": 40},
     },
-    "eval": {"batch_size": 16},
+    "eval": {"batch_size": 32},
 }
 
 # --quick: the same pipeline in about a minute (a smoke test, nothing learnt to speak of).
@@ -80,6 +85,8 @@ QUICK_CONFIG: dict[str, Any] = {
         "time_budget_s": 45.0,
         "max_steps_per_epoch": 6,
         "checkpoint_every_steps": 0,
+        "val_samples": 8,
+        "optim": {"warmup_steps": 4},
     },
     "eval": {"max_samples": 24},
 }
@@ -131,9 +138,34 @@ def _report_text(config: RunConfig, dataset: Path, summary, evaluation, seconds:
         "",
         "## Training",
         "",
+        f"{summary.samples_seen} training samples seen in {format_seconds(summary.seconds)} "
+        f"({summary.samples_per_second:.1f} samples/s); the run ended by its "
+        f"**{summary.ended_by}** "
+        + (
+            f"({format_seconds(config.train.time_budget_s)})."
+            if summary.ended_by == "time budget"
+            else f"({summary.epochs_completed} of {config.train.epochs})."
+        ),
+        "",
         summary.to_text(),
         "",
     ]
+    out = Path(config.output_dir)
+    if (out / "metrics.jsonl").is_file():
+        from .curves import format_curves, read_curves
+
+        lines += [
+            "## Learning curves",
+            "",
+            "Validation after every epoch on the first "
+            f"{config.train.val_samples} samples of the test split (monitoring only: nothing "
+            "is selected on it), beside the trivial baseline on the same samples.",
+            "",
+            format_curves(read_curves(out / "metrics.jsonl")),
+            "",
+        ]
+        if (out / "curves.png").is_file():
+            lines += ["![learning curves](curves.png)", ""]
     if evaluation is not None:
         files = evaluation.files
         lines += [
@@ -144,6 +176,17 @@ def _report_text(config: RunConfig, dataset: Path, summary, evaluation, seconds:
             "",
             evaluation.report.to_markdown(),
             "",
+        ]
+        if evaluation.baseline is not None:
+            from .evaluate import compare_to_baseline
+
+            lines += [
+                "### Against the trivial baseline",
+                "",
+                compare_to_baseline(evaluation.report, evaluation.baseline),
+                "",
+            ]
+        lines += [
             "Files: " + ", ".join(f"{key} `{path}`" for key, path in files.items()),
             "",
         ]
@@ -186,6 +229,7 @@ def run_demo(
     atomic_write_text(report, _report_text(config, dataset, summary, evaluation, seconds))
     rows = [("output folder", out), ("report", report), ("dataset (cached)", dataset)]
     if evaluation is not None:
+        baseline = evaluation.baseline
         rows += [
             ("evaluation tables", evaluation.files.get("markdown")),
             ("accuracy plots", evaluation.files.get("plots")),
@@ -194,8 +238,23 @@ def run_demo(
                 "ADD(-S) < 0.1d, all samples",
                 f"{evaluation.report.all.add_or_adds_accuracy * 100:.1f} %",
             ),
+            (
+                "ADD(-S) < 0.1d, mean over objects",
+                f"{evaluation.report.mean.add_or_adds_accuracy * 100:.1f} %"
+                + (
+                    f" (trivial baseline {baseline.mean.add_or_adds_accuracy * 100:.1f} %)"
+                    if baseline is not None
+                    else ""
+                ),
+            ),
             ("ADD-S AUC, all samples", f"{evaluation.report.all.adds_auc * 100:.1f} %"),
         ]
+    rows += [
+        ("training samples seen", summary.samples_seen),
+        ("run ended by", summary.ended_by),
+    ]
+    if (out / "curves.png").is_file():
+        rows.append(("learning curves", out / "curves.png"))
     rows.append(("total time", format_seconds(seconds)))
     print_fn(format_table(["demo", "where / what"], rows))
     print_fn(

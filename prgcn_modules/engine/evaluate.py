@@ -46,6 +46,7 @@ from ..report import (
     write_json,
     write_markdown,
 )
+from .baseline import baseline_predictor
 from .build import INPUT_KEYS, forward_batch
 from .config import EvalConfig
 
@@ -60,6 +61,7 @@ __all__ = [
     "write_bop_results",
     "read_bop_results",
     "plot_accuracy_curves",
+    "compare_to_baseline",
     "BOP_CSV_HEADER",
 ]
 
@@ -94,6 +96,7 @@ class EvaluationResult:
     skip_reasons: dict[str, int] = field(default_factory=dict)
     seconds_per_sample: float = float("nan")  # model time per object sample
     files: dict[str, Path] = field(default_factory=dict)
+    baseline: PoseReport | None = None  # the trivial baseline on the same samples (baseline.py)
 
 
 def pose_errors(
@@ -157,6 +160,21 @@ def _ids(batch: Mapping[str, torch.Tensor], key: str, count: int) -> list[int]:
     return [int(v) for v in value.tolist()]
 
 
+def _records(rows, add_errors, adds_errors, names) -> list[SampleRecord]:
+    """One :class:`SampleRecord` per ``(obj_id, diameter, symmetric)`` row and its errors."""
+    return [
+        SampleRecord(
+            obj_id=obj_id,
+            add=float(add_errors[i]),
+            add_s=float(adds_errors[i]),
+            diameter=diameter,
+            symmetric=symmetric,
+            name=names.get(obj_id),
+        )
+        for i, (obj_id, diameter, symmetric) in enumerate(rows)
+    ]
+
+
 def evaluate_predictions(
     predict: Predictor,
     batches: Iterable[Any],
@@ -164,6 +182,7 @@ def evaluate_predictions(
     config: EvalConfig | None = None,
     object_names: Mapping[int, str] | None = None,
     progress: Callable[[int], None] | None = None,
+    baseline: Predictor | None = None,
 ) -> EvaluationResult:
     """Score ``predict`` on every sample of ``batches``.
 
@@ -175,6 +194,9 @@ def evaluate_predictions(
         config: thresholds and ``max_samples``; default :class:`EvalConfig`.
         object_names: ``{obj_id: name}`` for the table.
         progress: called with the number of samples after each batch.
+        baseline: a second predictor scored on the same samples in the same pass (the trivial
+            baseline, :func:`prgcn_modules.engine.baseline.baseline_predictor`); its report is
+            ``result.baseline``.
 
     Raises:
         InputError: no sample could be evaluated.
@@ -182,6 +204,7 @@ def evaluate_predictions(
     config = config or EvalConfig()
     names = dict(object_names or {})
     records: list[SampleRecord] = []
+    baseline_records: list[SampleRecord] = []
     estimates: list[PoseEstimate] = []
     image_time: dict[tuple[int, int], float] = {}
     skipped = 0
@@ -216,17 +239,14 @@ def evaluate_predictions(
         scores = score.detach().float().cpu().tolist()
         rotations = rotation.detach().double().cpu().numpy()
         translations = translation.detach().double().cpu().numpy()
+
+        rows = [(obj_ids[i], float(diameters[i]), bool(symmetric[i])) for i in range(count)]
+        if baseline is not None:
+            base_rotation, base_translation, _ = baseline(batch)
+            base_errors = pose_errors(base_rotation, base_translation, batch)
+            baseline_records += _records(rows, *base_errors, names)
+        records += _records(rows, add_errors, adds_errors, names)
         for i in range(count):
-            records.append(
-                SampleRecord(
-                    obj_id=obj_ids[i],
-                    add=float(add_errors[i]),
-                    add_s=float(adds_errors[i]),
-                    diameter=float(diameters[i]),
-                    symmetric=bool(symmetric[i]),
-                    name=names.get(obj_ids[i]),
-                )
-            )
             key = (scene_ids[i], im_ids[i])
             image_time[key] = image_time.get(key, 0.0) + elapsed / count
             estimates.append(
@@ -248,13 +268,14 @@ def evaluate_predictions(
             + ")"
         )
     estimates = [e._replace(time_s=image_time[(e.scene_id, e.im_id)]) for e in estimates]
-    report = build_report(
-        records,
+    settings = dict(
         fraction=config.threshold_fraction,
         auc_max_threshold=config.auc_max_threshold,
         below_threshold=config.adds_threshold,
     )
+    report = build_report(records, **settings)
     return EvaluationResult(
+        baseline=build_report(baseline_records, **settings) if baseline_records else None,
         report=report,
         records=records,
         estimates=estimates,
@@ -273,6 +294,7 @@ def evaluate_model(
     config: EvalConfig | None = None,
     object_names: Mapping[int, str] | None = None,
     progress: Callable[[int], None] | None = None,
+    baseline: Predictor | None = None,
 ) -> EvaluationResult:
     """:func:`evaluate_predictions` with :func:`model_predictor` (the model in eval mode)."""
     was_training = model.training
@@ -284,6 +306,7 @@ def evaluate_model(
             config=config,
             object_names=object_names,
             progress=progress,
+            baseline=baseline,
         )
     finally:
         model.train(was_training)
@@ -437,6 +460,13 @@ def write_evaluation(
     write_markdown(result.report, files["markdown"])
     write_csv(result.report, files["csv"])
     write_json(result.report, files["json"])
+    if result.baseline is not None:
+        files["baseline_markdown"] = folder / "baseline.md"
+        files["baseline_json"] = folder / "baseline.json"
+        write_markdown(result.baseline, files["baseline_markdown"])
+        write_json(result.baseline, files["baseline_json"])
+        files["comparison"] = folder / "comparison.md"
+        atomic_write_text(files["comparison"], compare_to_baseline(result.report, result.baseline))
     lines = [
         json.dumps(
             {
@@ -470,6 +500,45 @@ def write_evaluation(
         )
     result.files = files
     return files
+
+
+def compare_to_baseline(report: PoseReport, baseline: PoseReport) -> str:
+    """A markdown table: the model's and the trivial baseline's ADD(-S) < 0.1 d and ADD(-S)
+    AUC per object and for the mean, with the difference in points, and one verdict line.
+
+    The verdict says "has not learnt" when the model's mean ADD(-S) < 0.1 d is within 5 points
+    of the baseline's (an untrained model scores at or below the baseline).
+    """
+    base = {row.label: row for row in baseline.rows}
+    titles = report.column_titles()
+    acc, auc = titles["add_or_adds_accuracy"], titles["add_or_adds_auc"]
+    lines = [
+        f"| id | object | model {acc} (%) | baseline (%) | Δ | model {auc} (%) | baseline (%) "
+        "| Δ |",
+        "|---|---|--:|--:|--:|--:|--:|--:|",
+    ]
+    for row in (*report.objects, report.mean):
+        other = base.get(row.label)
+        if other is None:
+            continue
+        a, b = row.add_or_adds_accuracy * 100, other.add_or_adds_accuracy * 100
+        c, d = row.add_or_adds_auc * 100, other.add_or_adds_auc * 100
+        lines.append(
+            f"| {row.label} | {row.name or ''} | {a:.1f} | {b:.1f} | {a - b:+.1f} | "
+            f"{c:.1f} | {d:.1f} | {c - d:+.1f} |"
+        )
+    margin = (report.mean.add_or_adds_accuracy - baseline.mean.add_or_adds_accuracy) * 100
+    verdict = (
+        f"The model beats the trivial baseline by {margin:.1f} points of mean {acc}."
+        if margin > 5
+        else f"The model has NOT learnt beyond the trivial baseline (mean {acc} differs by "
+        f"{margin:+.1f} points)."
+    )
+    return (
+        "Trivial baseline: translation = centroid of the object's observed points, rotation = "
+        "the training split's mean rotation of the object.\n\n" + "\n".join(lines) + "\n\n"
+        + verdict + "\n"
+    )
 
 
 def _bop_dataset_name(bop, config) -> str:
@@ -542,6 +611,7 @@ def run_evaluation(
         drop_last=False,
     )
     names = dict(zip(objects["obj_ids"], objects["names"], strict=True))
+    mean_rotations = objects.get("mean_rotations")
     result = evaluate_model(
         model,
         _remap_obj_index(loader, objects["obj_ids"]),
@@ -549,6 +619,7 @@ def run_evaluation(
         bf16=config.train.bf16,
         config=config.eval,
         object_names=names,
+        baseline=None if mean_rotations is None else baseline_predictor(mean_rotations),
     )
     index_stats = getattr(dataset, "index_stats", None)
     if index_stats is not None:
@@ -567,6 +638,13 @@ def run_evaluation(
         f"{result.skipped} skipped {result.skip_reasons or ''}".rstrip()
     )
     print_fn(result.report.to_markdown())
+    if result.baseline is not None:
+        print_fn(compare_to_baseline(result.report, result.baseline))
+    else:
+        print_fn(
+            "no trivial baseline: this checkpoint has no objects['mean_rotations'] (written by "
+            "training runs of this version)"
+        )
     print_fn(
         f"{result.seconds_per_sample * 1000:.1f} ms per object sample (model only); files: "
         + ", ".join(f"{key} {path}" for key, path in files.items())

@@ -3,15 +3,16 @@
 :class:`Trainer` trains a PR-GCN-like model (the contract is in :class:`TrainableModel`) on an
 object-sample dataset:
 
-- **Optimiser** — Adam, lr 1e-4, multiplied by 0.3 once at half the epochs (``train.optim``);
-  a second Adam for the point discriminator.
+- **Optimiser** — Adam, lr 1e-4, multiplied by 0.3 once at half the epochs (``train.optim``),
+  or warm-up and a cosine decay over the run or its time budget (``optim.schedule="cosine"``,
+  :func:`learning_rate_factor`, set before every step); a second Adam for the discriminator.
 - **Progressive schedule** (``train.schedule``) — PRN alone on L_prn (batch
   ``train.prn_batch_size``, the paper's 48), then PRN steps and pose steps alternately, then
   everything jointly on ``L = L_pose + mu L_prn``. After every generator step that trains PRN,
   ``discriminator_steps`` discriminator updates on (ground truth, refined) point sets.
 - **Checkpoints** — every epoch and every ``checkpoint_every_steps`` steps inside one, written
   atomically, the last ``keep_last`` kept. A checkpoint holds the model (discriminator
-  included), both optimisers and schedulers, every rank's RNG states, the epoch, the position
+  included), both optimisers, every rank's RNG states, the epoch, the position
   inside it and the global step; the data order is a pure function of (seed, epoch) and every
   sample of (seed, epoch, index). So a run killed anywhere and resumed with ``--resume`` ends
   with the same weights as one never interrupted.
@@ -64,12 +65,15 @@ __all__ = [
     "TrainSummary",
     "Trainer",
     "phase_of_epoch",
+    "learning_rate_factor",
+    "LR_SCHEDULES",
     "export_model",
     "make_deterministic",
     "run_training",
 ]
 
 PHASES = ("prn", "alternate", "joint")
+LR_SCHEDULES = ("step", "cosine")
 _SHOWN = ("total", "pose", "prn", "chamfer", "discriminator")  # in the per-epoch line
 
 
@@ -105,6 +109,44 @@ def phase_of_epoch(epoch: int, config: RunConfig, *, has_prn: bool) -> str:
     return "joint"
 
 
+def learning_rate_factor(
+    optim: Any,
+    *,
+    epoch: int,
+    global_step: int,
+    epochs: int,
+    total_steps: int,
+    elapsed: float = 0.0,
+    budget: float | None = None,
+) -> float:
+    """The multiplier of ``optim.lr`` for the next step (:class:`~.config.OptimConfig`).
+
+    - warm-up: ``min(1, (global_step + 1) / warmup_steps)`` when ``warmup_steps > 0``;
+    - ``"step"`` (the paper): ``lr_decay`` from epoch ``max(1, round(lr_decay_at · epochs))``
+      on, or from the moment ``elapsed ≥ lr_decay_at · budget`` when a time budget is set;
+    - ``"cosine"``: ``(1 + cos(π p)) / 2`` with the run's progress
+      ``p = max(global_step / total_steps, elapsed / budget)`` clipped to [0, 1].
+
+    A budgeted run's rate follows the clock, so a budgeted run that is resumed is not bitwise
+    equal to one never interrupted (a run without a budget is).
+    """
+    warmup = int(optim.warmup_steps)
+    factor = min(1.0, (global_step + 1) / warmup) if warmup > 0 else 1.0
+    time_share = elapsed / budget if budget else 0.0
+    if optim.schedule == "step":
+        milestone = max(1, int(round(optim.lr_decay_at * epochs)))
+        if epoch >= milestone or (budget and time_share >= optim.lr_decay_at):
+            factor *= optim.lr_decay
+        return factor
+    if optim.schedule != "cosine":
+        raise ConfigError(
+            f"train.optim.schedule must be one of {list(LR_SCHEDULES)}; got {optim.schedule!r}"
+        )
+    progress = max(global_step / total_steps if total_steps else 0.0, time_share)
+    progress = min(max(progress, 0.0), 1.0)
+    return factor * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
 class StepInfo(NamedTuple):
     """Passed to ``on_step_end`` callbacks after every optimiser step."""
 
@@ -137,6 +179,11 @@ class TrainSummary:
     resumed_from: Path | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
+    @property
+    def ended_by(self) -> str:
+        """``"time budget"`` when the budget stopped the run, else ``"epochs"``."""
+        return "time budget" if self.stopped_early == "time_budget" else "epochs"
+
     def to_text(self) -> str:
         rows = [
             ("epochs completed", self.epochs_completed),
@@ -149,8 +196,7 @@ class TrainSummary:
             ("skipped steps (non-finite loss)", self.nonfinite_steps),
         ]
         rows += [(f"last {key}", f"{value:.5g}") for key, value in self.last_losses.items()]
-        if self.stopped_early:
-            rows.append(("stopped early", self.stopped_early))
+        rows.append(("run ended by", self.ended_by))
         if self.resumed_from:
             rows.append(("resumed from", str(self.resumed_from)))
         if self.checkpoint:
@@ -261,8 +307,10 @@ class Trainer:
         metadata: Mapping[str, Any] | None = None,
         on_step_end: Sequence[Callable[[StepInfo], None]] = (),
         print_fn: Callable[[str], None] | None = None,
+        validate: Callable[[nn.Module], Mapping[str, float]] | None = None,
     ) -> None:
         self.config = config
+        self.validate = validate
         self.train_config = config.train
         self.context = context or DistContext()
         self.device = resolve_device(config.train.device, self.context)
@@ -295,17 +343,10 @@ class Trainer:
             if self.disc_params
             else None
         )
-        milestone = max(1, int(round(optim.lr_decay_at * config.train.epochs)))
-        self.scheduler = torch.optim.lr_scheduler.MultiStepLR(
-            self.optimizer, milestones=[milestone], gamma=optim.lr_decay
-        )
-        self.disc_scheduler = (
-            torch.optim.lr_scheduler.MultiStepLR(
-                self.disc_optimizer, milestones=[milestone], gamma=optim.lr_decay
+        if optim.schedule not in LR_SCHEDULES:
+            raise ConfigError(
+                f"train.optim.schedule must be one of {list(LR_SCHEDULES)}; got {optim.schedule!r}"
             )
-            if self.disc_optimizer
-            else None
-        )
         self.step_module: nn.Module = _StepModule(model, autocast=self._autocast)
         if self.context.is_distributed:
             self.step_module = DistributedDataParallel(
@@ -318,6 +359,7 @@ class Trainer:
         )
         self.log = MetricsLog(self.output_dir / "metrics.jsonl", enabled=self.context.is_main)
         self.state = _State()
+        self._total_steps: int | None = None
         self.resumed_from: Path | None = None
         self.last_checkpoint: Path | None = None
         self._check_batch_sizes()
@@ -388,12 +430,8 @@ class Trainer:
         return {
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict(),
             "discriminator_optimizer": (
                 self.disc_optimizer.state_dict() if self.disc_optimizer else None
-            ),
-            "discriminator_scheduler": (
-                self.disc_scheduler.state_dict() if self.disc_scheduler else None
             ),
             "rng_per_rank": rng_per_rank,
             "world_size": self.context.world_size,
@@ -425,15 +463,13 @@ class Trainer:
         path = Path(path)
         state = load_checkpoint(
             path,
-            required=("model", "optimizer", "scheduler", "rng_per_rank", "epoch", "position"),
+            required=("model", "optimizer", "rng_per_rank", "epoch", "position"),
         )
         load_module_state(self.model, state["model"], name="model", source=path)
         try:
             self.optimizer.load_state_dict(state["optimizer"])
-            self.scheduler.load_state_dict(state["scheduler"])
             if self.disc_optimizer is not None:
                 self.disc_optimizer.load_state_dict(state["discriminator_optimizer"])
-                self.disc_scheduler.load_state_dict(state["discriminator_scheduler"])
         except (KeyError, ValueError, TypeError, RuntimeError) as error:
             raise CheckpointError(
                 f"checkpoint {path}: its optimiser state does not fit this model: {error}"
@@ -460,6 +496,29 @@ class Trainer:
         self.resumed_from = path
 
     # ------------------------------------------------------------------ one step
+
+    def total_steps(self) -> int:
+        """Steps of the whole run as configured (every epoch to its end)."""
+        if self._total_steps is None:
+            self._total_steps = sum(self.steps_in_epoch(e) for e in range(self.train_config.epochs))
+        return self._total_steps
+
+    def _update_learning_rate(self, epoch: int, elapsed: float) -> None:
+        optim = self.train_config.optim
+        factor = learning_rate_factor(
+            optim,
+            epoch=epoch,
+            global_step=self.state.global_step,
+            epochs=self.train_config.epochs,
+            total_steps=self.total_steps(),
+            elapsed=elapsed,
+            budget=self.train_config.time_budget_s,
+        )
+        for group in self.optimizer.param_groups:
+            group["lr"] = optim.lr * factor
+        if self.disc_optimizer is not None:
+            for group in self.disc_optimizer.param_groups:
+                group["lr"] = optim.discriminator_lr * factor
 
     def _autocast(self):
         if not self.train_config.bf16:
@@ -616,6 +675,9 @@ class Trainer:
                     timings["data"] += time.perf_counter() - fetch_start
                     self._record_skips(loaded)
                     kind = self.kind_of_step(phase, step_in_epoch)
+                    self._update_learning_rate(
+                        epoch, state.train_seconds + time.perf_counter() - start_clock
+                    )
                     have_batch = all_true(loaded.batch is not None, self.context, self.device)
                     step_start = time.perf_counter()
                     losses = None
@@ -651,6 +713,7 @@ class Trainer:
                                 "kind": kind,
                                 "lr": self.optimizer.param_groups[0]["lr"],
                                 "losses": losses or {},
+                                "samples_seen": state.samples_seen * self.context.world_size,
                                 "samples_per_s": state.samples_seen
                                 * self.context.world_size
                                 / max(elapsed, 1e-9),
@@ -677,10 +740,8 @@ class Trainer:
             self._check_bad_fraction()
             if stopped is not None:
                 self._save_with_time(start_clock)
+                self._run_validation(epoch)
                 break
-            self.scheduler.step()
-            if self.disc_scheduler is not None:
-                self.disc_scheduler.step()
             state.epoch = epoch + 1
             state.position = 0
             means = {key: value / max(counted, 1) for key, value in sums.items()}
@@ -697,8 +758,11 @@ class Trainer:
                     "nonfinite_steps": state.nonfinite_steps,
                 }
             )
+            val = self._run_validation(epoch)
             if self.print_fn is not None and self.context.is_main:
                 shown = ", ".join(f"{k} {v:.4g}" for k, v in means.items() if k in _SHOWN)
+                if val:
+                    shown += "; val " + ", ".join(f"{k} {v * 100:.1f} %" for k, v in val.items())
                 seconds = time.perf_counter() - epoch_start
                 self.print_fn(
                     f"epoch {epoch + 1}/{config.epochs} [{phase}]: {step_in_epoch} steps in "
@@ -746,6 +810,26 @@ class Trainer:
         )
         return summary
 
+    def _run_validation(self, epoch: int) -> dict[str, float]:
+        if self.validate is None or not self.context.is_main:
+            return {}
+        started = time.perf_counter()
+        metrics = {key: float(value) for key, value in self.validate(self.model).items()}
+        self.model.train()
+        if self.train_config.frozen_norm:
+            _set_frozen_norm(self.model)
+        self.log.write(
+            {
+                "event": "val",
+                "epoch": epoch,
+                "step": self.state.global_step,
+                "samples_seen": self.state.samples_seen * self.context.world_size,
+                "metrics": metrics,
+                "seconds": time.perf_counter() - started,
+            }
+        )
+        return metrics
+
     def _save_with_time(self, start_clock: float) -> None:
         saved = self.state.train_seconds
         self.state.train_seconds = saved + time.perf_counter() - start_clock
@@ -787,6 +871,63 @@ def make_deterministic() -> None:
     os.environ.setdefault("MKL_CBWR", "COMPATIBLE")
     os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     torch.use_deterministic_algorithms(True)
+
+
+def _validation(config: RunConfig, root: Path, objects: Mapping[str, Any], *, trainer_log: Path):
+    """``validate(model)`` over the first ``train.val_samples`` samples of the eval split
+    (loaded once), or None without that split. Logs the trivial baseline's level on the same
+    samples once (``{"event": "baseline"}``) for the curves."""
+    from dataclasses import replace
+
+    from ..data.samples import collate
+    from .baseline import baseline_predictor
+    from .build import open_bop, open_sample_dataset
+    from .evaluate import _remap_obj_index, evaluate_model, evaluate_predictions
+
+    if not (root / config.data.eval_split).is_dir():
+        return None
+    bop = open_bop(root, config.data.eval_split, config.data)
+    dataset = open_sample_dataset(bop, config.data, train=False, seed=config.train.seed)
+    samples = []
+    for index in range(len(dataset)):
+        if len(samples) >= config.train.val_samples:
+            break
+        try:
+            samples.append(dataset[index])
+        except (ValueError, OSError):  # skip-and-count happens in the real evaluation
+            continue
+    if not samples:
+        return None
+    size = config.eval.batch_size
+    batches = list(
+        _remap_obj_index(
+            (collate(samples[i : i + size]) for i in range(0, len(samples), size)),
+            objects["obj_ids"],
+        )
+    )
+    eval_config = replace(config.eval, max_samples=None)
+
+    def metrics(report) -> dict[str, float]:
+        return {
+            "ADD(-S) < 0.1d": report.mean.add_or_adds_accuracy,
+            "ADD(-S) AUC": report.mean.add_or_adds_auc,
+        }
+
+    baseline = evaluate_predictions(
+        baseline_predictor(objects["mean_rotations"]), batches, config=eval_config
+    )
+    MetricsLog(trainer_log).write(
+        {"event": "baseline", "samples": len(samples), "metrics": metrics(baseline.report)}
+    )
+
+    def validate(model: nn.Module) -> dict[str, float]:
+        device = next(model.parameters()).device
+        result = evaluate_model(
+            model, batches, device=device, bf16=config.train.bf16, config=eval_config
+        )
+        return metrics(result.report)
+
+    return validate
 
 
 def run_training(
@@ -843,8 +984,12 @@ def run_training(
             f"{len(bop.obj_ids)} objects, "
             + (index_stats.summary() if index_stats is not None else f"{len(dataset)} samples")
         )
+        from .baseline import training_mean_rotations
+
+        objects = object_metadata(bop, seed=config.train.seed)
+        objects["mean_rotations"] = training_mean_rotations(bop)  # the trivial baseline's
         metadata = {
-            "objects": object_metadata(bop, seed=config.train.seed),
+            "objects": objects,
             "dataset": {"root": str(root), "split": config.data.train_split},
         }
         seed_everything(config.train.seed)
@@ -864,6 +1009,11 @@ def run_training(
             )
         from ..data.samples import collate
 
+        validate = None
+        if config.train.val_samples > 0 and context.is_main:
+            validate = _validation(config, root, objects, trainer_log=out / "metrics.jsonl")
+            if validate is None:
+                talk(f"no {config.data.eval_split!r} split in {root}: no validation curves")
         trainer = Trainer(
             config,
             model,
@@ -874,11 +1024,17 @@ def run_training(
             metadata=metadata,
             on_step_end=on_step_end,
             print_fn=talk,
+            validate=validate,
         )
         summary = trainer.fit(resume=resume)
         evaluation = None
         if context.is_main:
             export_model(out / "model.pt", model, config=config, metadata=metadata)
+            from .curves import plot_learning_curves
+
+            curves = plot_learning_curves(out / "metrics.jsonl", out / "curves.png")
+            if curves is not None:
+                talk(f"learning curves: {curves}")
             talk(summary.to_text())
             talk(f"model: {out / 'model.pt'}; log: {out / 'metrics.jsonl'}")
             if config.train.eval_at_end:

@@ -8,7 +8,8 @@ Data flow (letters as in DESIGN.md; S = ``num_refined_samples``)::
     r      = FPS(refined, S)                              (B, S, 3)
     G_ref  = [EC'_1((r − c)/s), …] concatenated           (B, S, ΣC_ref)     GCN_ref, own kNN graph
     carry  = fusion(G_ref → raw points)                   (B, N, C_carry)
-    G_o    = T([G_f, carry])                              (B, N, d)          point-wise FC layers
+    g      = max_i G_f[i]  (``global_feature``)           (B, 1, ΣC_f)       broadcast to each i
+    G_o    = T([G_f, carry, g])                           (B, N, d)          point-wise FC layers
 
 ``c`` is the centroid of the valid raw points and ``s = xyz_scale`` a fixed length (0.1 m by
 default, about the radius of a Linemod object). Centring on ``c`` makes every feature invariant
@@ -24,6 +25,15 @@ Fusion of the refined cloud (the paper's "concatenation" of two different point 
 - ``"global"``: each raw point receives the max-pool of GCN_ref over the refined samples
   (a code of the completed shape, like DenseFusion's global feature);
 - ``"both"`` (default): the two concatenated.
+
+Global context (``global_feature``, default on): GCN_f's graph is local (k neighbours on the
+raw cloud), so without it a raw point's fused feature sees only its patch of the object plus
+the refined cloud's geometry-only code, and a per-point rotation hypothesis must be guessed
+from a patch. ``global_feature=True`` max-pools G_f over the valid raw points (colour and
+geometry of the whole visible part) and gives it to every point before T, as DenseFusion's
+global feature and DGCNN's segmentation head do. Measured on the demo data (docs/engine.md,
+"Learning"): it is what lets the rotation of the non-symmetric objects be learnt in a CPU
+budget. ``global_feature=False`` is the bare data flow above.
 
 ``use_refined=False`` builds GCN_f and T only (the paper's "Baseline + MMF-GCN" ablation, and
 the PVN3D setting); its ``forward`` takes ``refined=None``.
@@ -125,6 +135,8 @@ class MMFGCN(nn.Module):
         xyz_scale: s in metres, the divisor of the centred coordinates.
         dynamic_graph: rebuild GCN_f's graph from the features after the first layer (DGCNN);
             default ``False``: the paper's static graph on the raw coordinates.
+        global_feature: give every point the max-pool of G_f over the valid raw points
+            (module docstring, "Global context"); ``False``: T sees local features only.
 
     Padding: with ``lengths``, padded points are no neighbours, do not move the centroid, are
     never matched to refined samples, and their output rows are zero.
@@ -151,8 +163,10 @@ class MMFGCN(nn.Module):
         norm: str = "batch",
         xyz_scale: float = 0.1,
         dynamic_graph: bool = False,
+        global_feature: bool = True,
     ) -> None:
         super().__init__()
+        self.global_feature = bool(global_feature)
         self.rgb_channels = check_positive_int(rgb_channels, "rgb_channels")
         self.k = check_positive_int(k, "k")
         self.num_refined_samples = check_positive_int(num_refined_samples, "num_refined_samples")
@@ -165,7 +179,7 @@ class MMFGCN(nn.Module):
         if not geometry_channels:
             raise InputError("geometry_channels must name at least one EdgeConv width; got ()")
         self.geometry_layers = _edgeconv_stack(rgb_channels + 3, geometry_channels, k, norm)
-        fused = sum(geometry_channels)
+        fused = sum(geometry_channels) * (2 if self.global_feature else 1)
         if self.use_refined:
             if not refined_channels:
                 raise InputError("refined_channels must name at least one EdgeConv width")
@@ -195,7 +209,8 @@ class MMFGCN(nn.Module):
         return (
             f"rgb_channels={self.rgb_channels}, k={self.k}, use_refined={self.use_refined}, "
             f"num_refined_samples={self.num_refined_samples}, fusion={self.fusion!r}, "
-            f"xyz_scale={self.xyz_scale}, out_channels={self.out_channels}"
+            f"xyz_scale={self.xyz_scale}, global_feature={self.global_feature}, "
+            f"out_channels={self.out_channels}"
         )
 
     def forward(
@@ -218,7 +233,13 @@ class MMFGCN(nn.Module):
             graph = None if (self.dynamic_graph and depth > 0) else idx
             node = layer(node, idx=graph, lengths=lengths)
             outputs.append(node)
-        parts = [torch.cat(outputs, dim=-1)]  # G_f (B, N, ΣC_f)
+        g_f = torch.cat(outputs, dim=-1)  # G_f (B, N, ΣC_f)
+        parts = [g_f]
+        if self.global_feature:
+            mask = valid_mask(lengths, B, N, points.device)
+            pooled = g_f if mask is None else g_f.masked_fill(~mask[..., None], float("-inf"))
+            code = pooled.amax(dim=1, keepdim=True)  # (B, 1, ΣC_f)
+            parts.append(code.expand(B, N, code.shape[-1]))
 
         if self.use_refined:
             assert refined is not None

@@ -57,7 +57,7 @@ from .dgcnn import DGCNN
 from .heads import PoseHead, check_obj_index, select_best
 from .mmfgcn import FUSIONS, MMFGCN
 from .prn import PRN, PointDiscriminator, PRNOutput
-from .texture import TextureEncoder
+from .texture import TextureEncoder, bilinear_sample_at
 
 __all__ = ["PRGCN", "PRGCNConfig", "PRGCNOutput", "PRGCNLoss", "BATCH_KEYS"]
 
@@ -79,6 +79,7 @@ class PRGCNConfig:
     use_mmfgcn: bool = True  # False: plain DGCNN on concatenated features (Table 5 baseline)
     fusion: str = "both"  # how refined features reach the raw points (see MMFGCN)
     fused_channels: tuple[int, ...] = (512, 512)  # T's widths; the last is d
+    global_feature: bool = True  # MMF-GCN gives every point the max-pool of G_f (see MMFGCN)
     translation: str = "offset"  # per-point translation as an offset from the point (DenseFusion)
     lam: float = 0.05  # λ, adversarial weight in L_prn (paper)
     beta: float = 0.95  # β, multi-resolution Chamfer weight in L_prn (paper)
@@ -87,6 +88,7 @@ class PRGCNConfig:
     w: float = 0.015  # confidence regulariser of the pose loss (DenseFusion)
     pose_form: str = "densefusion"  # "paper": eq. 6 form of the pose loss
     texture_precision: str = "fp32"  # "bf16": autocast the texture encoder's convolutions
+    texture_size: int | None = None  # resize every crop to S × S for the encoder; None: as is
 
 
 class PRGCNOutput(NamedTuple):
@@ -133,8 +135,8 @@ class PRGCN(nn.Module):
 
     Args (defaults from the paper; :class:`PRGCNConfig` documents each):
         num_objects, num_points, num_refined, rgb_channels, k, num_refined_samples, use_prn,
-        use_mmfgcn, fusion, fused_channels, translation, lam, beta, mu, single_resolution, w,
-        pose_form, texture_precision.
+        use_mmfgcn, fusion, fused_channels, global_feature, translation, lam, beta, mu,
+        single_resolution, w, pose_form, texture_precision, texture_size.
         texture_encoder: optional replacement for the PSPNet-ResNet18 texture encoder — any
             module mapping ``(B, 3, H, W)`` in [0, 1] to ``(B, rgb_channels, H, W)``; if it has
             ``forward_at(rgb, choose) -> (B, N, C)`` that is used. Not part of the config.
@@ -165,6 +167,7 @@ class PRGCN(nn.Module):
         use_mmfgcn: bool = True,
         fusion: str = "both",
         fused_channels: tuple[int, ...] = (512, 512),
+        global_feature: bool = True,
         translation: str = "offset",
         lam: float = 0.05,
         beta: float = 0.95,
@@ -173,6 +176,7 @@ class PRGCN(nn.Module):
         w: float = 0.015,
         pose_form: str = "densefusion",
         texture_precision: str = "fp32",
+        texture_size: int | None = None,
         texture_encoder: nn.Module | None = None,
     ) -> None:
         super().__init__()
@@ -181,6 +185,13 @@ class PRGCN(nn.Module):
         check_positive_int(num_refined, "num_refined")
         check_choice(fusion, "fusion", FUSIONS)
         check_choice(pose_form, "pose_form", POSE_FORMS)
+        if texture_size is not None:
+            check_positive_int(texture_size, "texture_size")
+            if int(texture_size) % 8:
+                raise InputError(
+                    f"texture_size must be a multiple of 8 (the encoder's stride); got "
+                    f"{texture_size}"
+                )
         for name, value in (("lam", lam), ("beta", beta), ("mu", mu), ("w", w)):
             if not float(value) >= 0:
                 raise InputError(f"{name} must be a non-negative loss weight; got {value}")
@@ -200,6 +211,7 @@ class PRGCN(nn.Module):
             use_mmfgcn=bool(use_mmfgcn),
             fusion=fusion,
             fused_channels=tuple(int(c) for c in fused_channels),
+            global_feature=bool(global_feature),
             translation=translation,
             lam=float(lam),
             beta=float(beta),
@@ -208,6 +220,7 @@ class PRGCN(nn.Module):
             w=float(w),
             pose_form=pose_form,
             texture_precision=texture_precision,
+            texture_size=None if texture_size is None else int(texture_size),
         )
         if use_prn:
             prn: PRN | None = PRN(num_points, num_refined)
@@ -228,6 +241,7 @@ class PRGCN(nn.Module):
         )
         if use_mmfgcn:
             fusion_kwargs["fusion"] = fusion
+            fusion_kwargs["global_feature"] = self.config.global_feature
         self.fusion = fusion_cls(rgb_channels, **fusion_kwargs)
         self.head = PoseHead(self.fusion.out_channels, num_objects, translation=translation)
 
@@ -279,7 +293,16 @@ class PRGCN(nn.Module):
         in training mode BatchNorm's batch statistics are those of its size group. The groups
         are read from the values of ``crop_sizes`` in Python, so a traced graph
         (``torch.jit.trace``) keeps the grouping of the batch it was traced with.
+
+        With ``texture_size`` S set, every crop's valid window is resized (bilinear,
+        antialiased) to S × S and the encoder runs **once** on the whole ``(B, 3, S, S)``
+        batch; each point's feature is sampled at its pixel's centre mapped into the resized
+        crop (:func:`~prgcn_modules.nn.texture.bilinear_sample_at` with the crop's own
+        ``h × w``). One encoder call instead of one per crop size, a fixed cost per object,
+        and still no dependence on batch-mates in eval mode (each crop is resized alone).
         """
+        if self.config.texture_size is not None:
+            return self._texture_resized(rgb_crop, choose, crop_sizes)
         if crop_sizes is None:
             return self._texture_at(rgb_crop, choose)
         B, _, H, W = rgb_crop.shape
@@ -302,6 +325,42 @@ class PRGCN(nn.Module):
             inverse = torch.empty(B, dtype=torch.int64)
             inverse[torch.tensor(order)] = torch.arange(B)
             features = features.index_select(0, inverse.to(features.device))
+        return features
+
+    def _texture_resized(
+        self, rgb_crop: torch.Tensor, choose: torch.Tensor, crop_sizes: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``texture_size`` path of :meth:`texture_features` ``(B, N, C_rgb)``."""
+        size = int(self.config.texture_size)
+        B, _, H, W = rgb_crop.shape
+        sizes = [(H, W)] * B if crop_sizes is None else [tuple(v) for v in crop_sizes.tolist()]
+        groups: dict[tuple[int, int], list[int]] = {}
+        for b, (h, w) in enumerate(sizes):
+            groups.setdefault((int(h), int(w)), []).append(b)
+        indices = {
+            key: torch.tensor(members, dtype=torch.int64, device=rgb_crop.device)
+            for key, members in groups.items()
+        }
+        resized = rgb_crop.new_empty(B, 3, size, size)
+        for (h, w), index in indices.items():
+            crop = rgb_crop[:, :, :h, :w].index_select(0, index)
+            scaled = nn.functional.interpolate(
+                crop, size=(size, size), mode="bilinear", align_corners=False, antialias=True
+            )
+            resized.index_copy_(0, index, scaled)
+        if hasattr(self.texture, "low_resolution_features"):
+            feature_map = self.texture.low_resolution_features(resized)  # (B, C, S/r, S/r)
+        else:
+            feature_map = self.texture(resized)  # (B, C, S, S)
+        features = None
+        for (h, w), index in indices.items():
+            group_choose = choose.index_select(0, index.to(choose.device))
+            rows = torch.div(group_choose, W, rounding_mode="floor")
+            group_choose = rows * w + (group_choose - rows * W)  # into the h × w crop
+            part = bilinear_sample_at(feature_map.index_select(0, index), group_choose, h, w)
+            if features is None:
+                features = part.new_empty(B, part.shape[1], part.shape[2])
+            features.index_copy_(0, index.to(part.device), part)
         return features
 
     def _texture_at(self, rgb_crop: torch.Tensor, choose: torch.Tensor) -> torch.Tensor:

@@ -47,6 +47,8 @@ def _reference(model: MMFGCN, points, rgb, refined):
             node = edge_conv_naive(layer, node, idx)
             outs.append(node)
         parts = [torch.cat(outs, dim=-1)]
+        if model.global_feature:  # every point gets the max over all points of G_f
+            parts.append(parts[0].max(dim=1).values[:, None].expand(-1, p.shape[1], -1))
         samples = r[:, farthest_point_sample_naive(r, model.num_refined_samples)[0]]
         ref_idx = knn_graph_naive(samples, model.k, include_self=True)
         ref = (samples - centre) / model.xyz_scale
@@ -64,9 +66,10 @@ def _reference(model: MMFGCN, points, rgb, refined):
     return torch.cat(rows)
 
 
+@pytest.mark.parametrize("global_feature", [True, False])
 @pytest.mark.parametrize("fusion", ["nearest", "global", "both"])
-def test_value_against_the_naive_reference(fusion):
-    model = _model(fusion=fusion).eval()
+def test_value_against_the_naive_reference(fusion, global_feature):
+    model = _model(fusion=fusion, global_feature=global_feature).eval()
     points, rgb, refined = _cloud()
     torch.testing.assert_close(
         model(points, rgb, refined), _reference(model, points, rgb, refined), atol=1e-5, rtol=1e-4
@@ -90,7 +93,23 @@ def test_without_the_refined_cloud():
     points, rgb, _ = _cloud()
     assert model(points, rgb).shape == (2, 40, 12)
     assert len(model.refined_layers) == 0
-    assert model.fc.in_channels == 24  # G_f only: 8 + 16
+    assert model.fc.in_channels == 48  # G_f (8 + 16) and its max-pool over the points
+    assert _model(use_refined=False, global_feature=False).fc.in_channels == 24  # G_f only
+
+
+def test_the_global_feature_sees_points_outside_the_neighbourhood():
+    """Recolouring an isolated point changes a far point's output with the global feature,
+    and leaves it untouched without it (the point is in no other point's neighbourhood)."""
+    points, rgb, _ = _cloud(count=40)
+    points[0, 0] += torch.tensor([1.0, 0.0, 0.0])  # isolated: no other point's neighbour
+    recoloured = rgb.clone()
+    recoloured[0, 0] += 5.0
+    for global_feature, changes in ((True, True), (False, False)):
+        model = _model(use_refined=False, global_feature=global_feature).eval()
+        a, b = model(points, rgb), model(points, recoloured)
+        far = (points[0, 1:] - points[0, :1]).norm(dim=-1).argmax() + 1
+        differs = not torch.allclose(a[0, far], b[0, far], atol=1e-6)
+        assert differs == changes
 
 
 def test_translation_invariance():

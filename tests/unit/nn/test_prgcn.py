@@ -536,3 +536,81 @@ def test_learning_pose_loss_falls_by_half_on_a_tiny_fixed_batch():
     with torch.no_grad():
         final = float(model.loss(run(model, batch), batch).pose)
     assert final < 0.5 * first, (first, final)
+
+
+# ------------------------------------------------------------------ texture_size (resized crops)
+
+
+def test_texture_size_on_crops_of_that_size_equals_the_native_path():
+    """A crop already S × S is not resized: the features equal the native path's exactly."""
+    torch.manual_seed(0)
+    native = PRGCN(3).eval()
+    resized = PRGCN(3, texture_size=40).eval()
+    resized.load_state_dict(native.state_dict())
+    batch = collate([object_sample(40, 40, seed) for seed in range(3)])
+    args = (batch["rgb_crop"], batch["choose"])
+    with torch.no_grad():
+        want = native.texture_features(*args, crop_sizes=batch["crop_size"])
+        got = resized.texture_features(*args, crop_sizes=batch["crop_size"])
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+
+
+def test_texture_size_makes_one_encoder_call_per_batch():
+    calls = []
+
+    class Counting(TinyTexture):
+        def forward(self, rgb):
+            calls.append(tuple(rgb.shape))
+            return super().forward(rgb)
+
+    torch.manual_seed(0)
+    model = PRGCN(3, texture_size=32, texture_encoder=Counting())
+    sizes = [(40, 80), (80, 40), (40, 40)]
+    batch = collate([object_sample(*size, s) for s, size in enumerate(sizes)])
+    model.texture_features(batch["rgb_crop"], batch["choose"], crop_sizes=batch["crop_size"])
+    assert calls == [(3, 3, 32, 32)]
+    calls.clear()
+    PRGCN(3, texture_encoder=Counting()).texture_features(
+        batch["rgb_crop"], batch["choose"], crop_sizes=batch["crop_size"]
+    )
+    assert len(calls) == 3  # the native path: one call per crop size
+
+
+def test_texture_size_keeps_samples_independent_of_their_batch_mates():
+    torch.manual_seed(0)
+    model = PRGCN(3, texture_size=32).eval()
+    samples = [object_sample(*size, s) for s, size in enumerate([(40, 40), (120, 80), (80, 40)])]
+    with torch.no_grad():
+        together = run_collated(model, collate(samples))
+        alone = [run_collated(model, collate([s])) for s in samples]
+    for b in range(3):
+        for name in OUTPUT_FIELDS:
+            torch.testing.assert_close(
+                getattr(together, name)[b : b + 1], getattr(alone[b], name), atol=1e-5, rtol=1e-4
+            )
+
+
+def test_texture_size_samples_the_resized_crop_at_each_pixel_centre():
+    """An encoder that returns its input (the resized image itself): the feature of a pixel is
+    the resized image sampled at that pixel's centre — for a horizontal ramp, its own value."""
+
+    class Identity(torch.nn.Module):
+        def forward(self, rgb):
+            return torch.cat([rgb] * 11, 1)[:, :32]
+
+    model = PRGCN(3, texture_size=16, texture_encoder=Identity())
+    height, width = 32, 64
+    ramp = torch.linspace(0, 1, width).expand(height, width)
+    rgb = torch.stack([ramp] * 3)[None]  # (1, 3, 32, 64)
+    rows, cols = torch.meshgrid(
+        torch.arange(0, height, 3), torch.arange(4, width - 4, 5), indexing="ij"
+    )
+    choose = (rows * width + cols).flatten()[None]  # away from the clamped borders
+    features = model.texture_features(rgb, choose, crop_sizes=torch.tensor([[height, width]]))
+    want = ramp.flatten()[choose[0]]
+    torch.testing.assert_close(features[0, :, 0], want, atol=0.005, rtol=0)
+
+
+def test_bad_texture_size():
+    with pytest.raises(InputError, match="texture_size must be a multiple of 8"):
+        PRGCN(3, texture_size=30)
