@@ -84,6 +84,8 @@ __all__ = [
     "prn_loss",
     "pose_loss",
     "pose_loss_naive",
+    "pose_distances",
+    "coordinate_loss",
     "POSE_FORMS",
     "MATCHINGS",
     "GENERATOR_FORMS",
@@ -457,6 +459,68 @@ def _combine(distances, c, w, lengths):
     best = masked_c.detach().argmax(dim=1)
     best_distance = distances.detach().gather(1, best[:, None])[:, 0]
     return PoseLoss(loss, distances, best_distance)
+
+
+def pose_distances(
+    rotation: torch.Tensor,
+    translation: torch.Tensor,
+    model_points: torch.Tensor,
+    target: torch.Tensor,
+    symmetric: torch.Tensor,
+    *,
+    matching: str = "hypothesis_to_target",
+) -> torch.Tensor:
+    """``(B,)`` mean distance between the model points under one pose per element and the
+    GT-posed ones: ADD, or the nearest-neighbour (ADD-S) pairing for symmetric objects in the
+    ``matching`` direction — :func:`pose_loss`'s ``e_i`` for a single hypothesis, given as a
+    rotation matrix (e.g. a rigid fit) rather than a quaternion. Differentiable in ``rotation``
+    and ``translation``.
+
+    Args:
+        rotation: ``(B, 3, 3)``; translation: ``(B, 3)`` metres (object → camera).
+        model_points: ``(B, P, 3)`` object frame; target: ``(B, P, 3)`` camera frame.
+        symmetric: ``(B,)`` bool.
+    """
+    check_choice(matching, "matching", MATCHINGS)
+    posed = (model_points @ rotation.transpose(1, 2) + translation[:, None])[:, None]
+    distances = torch.linalg.vector_norm(posed - target[:, None], dim=-1).mean(-1)  # (B, 1)
+    sym = symmetric.to(torch.bool)
+    if bool(sym.any()):
+        rows = sym.nonzero()[:, 0]
+        sym_d = _symmetric_distances(posed[rows], target[rows], matching)
+        distances = distances.index_put((rows,), sym_d)
+    return distances[:, 0]
+
+
+def coordinate_loss(
+    coordinates: torch.Tensor,
+    points: torch.Tensor,
+    rotation: torch.Tensor,
+    translation: torch.Tensor,
+    symmetric: torch.Tensor,
+    *,
+    lengths: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Dense object-coordinate loss: the mean L1 distance (metres) between each point's
+    predicted object coordinate and its ground truth ``Rᵀ (p_i − t)``, over the valid points of
+    the **non-symmetric** elements (a symmetric object's coordinates are ambiguous: its pose
+    loss trains them through the fit). 0 when every element is symmetric.
+
+    Args:
+        coordinates: ``(B, N, 3)`` predicted, object frame; points: ``(B, N, 3)`` camera frame.
+        rotation: ``(B, 3, 3)``; translation: ``(B, 3)``: the GT pose.
+        symmetric: ``(B,)`` bool; lengths: ``(B,)`` valid points, optional.
+    """
+    B, N, _ = points.shape
+    truth = (points - translation[:, None]) @ rotation  # Rᵀ (p − t), rows: (B, N, 3)
+    error = (coordinates - truth).abs().sum(-1)  # (B, N)
+    keep = ~symmetric.to(torch.bool)[:, None].expand(B, N)
+    if lengths is not None:
+        keep = keep & (torch.arange(N, device=points.device)[None] < lengths[:, None])
+    count = keep.sum()
+    if int(count) == 0:
+        return error.sum() * 0.0
+    return torch.where(keep, error, error.new_zeros(())).sum() / count.to(error.dtype)
 
 
 def pose_loss(

@@ -14,7 +14,14 @@
 
 from .dgcnn import DGCNN
 from .edgeconv import EdgeConv, edge_conv_naive
-from .heads import BestPose, PoseHead, PoseHeadOutput, select_best
+from .heads import (
+    BestPose,
+    CoordinateHead,
+    CoordinateHeadOutput,
+    PoseHead,
+    PoseHeadOutput,
+    select_best,
+)
 from .mmfgcn import MMFGCN
 from .prgcn import PRGCN, PRGCNConfig, PRGCNLoss, PRGCNOutput
 from .prn import PRN, PointDiscriminator, PRNConfig, PRNOutput
@@ -38,6 +45,8 @@ __all__ = [
     "DGCNN",
     "PoseHead",
     "PoseHeadOutput",
+    "CoordinateHead",
+    "CoordinateHeadOutput",
     "BestPose",
     "select_best",
     "PRGCN",

@@ -28,10 +28,18 @@ from .._validation import (
     format_shape,
 )
 from ..errors import DeviceError, DTypeError, InputError, ShapeError
-from ..ops import quaternion_to_matrix
+from ..ops import quaternion_to_matrix, rigid_fit
 from ..ops._common import valid_mask, zero_padding
 
-__all__ = ["PoseHead", "PoseHeadOutput", "BestPose", "select_best", "check_obj_index"]
+__all__ = [
+    "PoseHead",
+    "PoseHeadOutput",
+    "BestPose",
+    "select_best",
+    "check_obj_index",
+    "CoordinateHead",
+    "CoordinateHeadOutput",
+]
 
 TRANSLATION_MODES = ("offset", "absolute")
 
@@ -246,3 +254,111 @@ def select_best(
     rows = torch.arange(B, device=confidence.device)
     rotation = quaternion_to_matrix(quaternions[rows, index])
     return BestPose(rotation, translations[rows, index], index)
+
+
+# ---------------------------------------------------------------------------------------------
+# Dense object coordinates + a least-squares fit (``PRGCN(head="coordinates")``)
+# ---------------------------------------------------------------------------------------------
+
+
+class CoordinateHeadOutput(NamedTuple):
+    """Per-point object coordinates and the pose fitted to them.
+
+    - coordinates: ``(B, N, 3)`` metres, object frame: where each observed point lies on the
+      object (``p_i ≈ R @ x_i + t``)
+    - confidence: ``(B, N)`` in ``(0, 1)``, the fit's weights (exactly 0 at padded points)
+    - rotation: ``(B, 3, 3)``; translation: ``(B, 3)`` metres — the weighted least-squares
+      rigid fit of the coordinates onto the points (:func:`prgcn_modules.ops.rigid_fit`)
+    """
+
+    coordinates: torch.Tensor
+    confidence: torch.Tensor
+    rotation: torch.Tensor
+    translation: torch.Tensor
+
+
+class CoordinateHead(nn.Module):
+    """REG_x, REG_c: each point regresses its own object-frame coordinate and a confidence;
+    the pose is the confidence-weighted rigid fit (Kabsch) of those coordinates onto the
+    observed points.
+
+    Each branch is ``in → 640 → 256 → 128 → {3, 1}·O`` (the same per-class point-wise MLP as
+    :class:`PoseHead`). Coordinates are predicted in units of ``scale`` metres (0.1 m, about
+    an object's radius) and returned in metres.
+
+    Why: a per-point pose hypothesis (:class:`PoseHead`) is supervised by one pose per
+    sample through a quaternion normalisation; a coordinate is supervised densely — every
+    observed point has its own target ``R_gtᵀ (p_i − t_gt)`` — and the pose follows in closed
+    form, translation included. Measured on the demo data (docs/engine.md, "Learning in a CPU
+    budget"), that is what learns the rotation of non-symmetric objects within minutes on a
+    CPU. The fit is differentiable, so a pose loss (ADD, or ADD-S for symmetric objects whose
+    coordinates are ambiguous) trains the coordinates and the confidence end to end.
+
+    Shapes:
+        - features: ``(B, N, d)``; points: ``(B, N, 3)`` metres, camera frame
+        - obj_index: ``(B,)`` int64; lengths: ``(B,)`` or None
+        - output: :class:`CoordinateHeadOutput`
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        num_objects: int,
+        *,
+        hidden_channels: tuple[int, ...] = (640, 256, 128),
+        scale: float = 0.1,
+    ) -> None:
+        super().__init__()
+        self.in_channels = check_positive_int(in_channels, "in_channels")
+        self.num_objects = check_positive_int(num_objects, "num_objects")
+        self.hidden_channels = tuple(
+            check_positive_int(h, "hidden_channels entry") for h in hidden_channels
+        )
+        if not float(scale) > 0:
+            raise InputError(f"scale must be a positive length in metres; got {scale}")
+        self.scale = float(scale)
+        self.coordinate_head = _ClassHead(in_channels, self.hidden_channels, 3, num_objects)
+        self.confidence_head = _ClassHead(in_channels, self.hidden_channels, 1, num_objects)
+
+    def reset_parameters(self) -> None:
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                module.reset_parameters()
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}({self.in_channels}, num_objects={self.num_objects}, "
+            f"hidden_channels={self.hidden_channels}, scale={self.scale})"
+        )
+
+    def forward(
+        self,
+        features: torch.Tensor,
+        points: torch.Tensor,
+        obj_index: torch.Tensor,
+        *,
+        lengths: torch.Tensor | None = None,
+    ) -> CoordinateHeadOutput:
+        points = check_points(points, "points")
+        B, N, _ = points.shape
+        features = check_features(features, "features", batch=B, count=N, channels=self.in_channels)
+        check_same_device(features=features, points=points)
+        obj_index = check_obj_index(
+            obj_index, batch=B, num_objects=self.num_objects, device=points.device
+        )
+        lengths = check_lengths(lengths, "lengths", batch=B, max_len=N, device=points.device)
+        mask = valid_mask(lengths, B, N, points.device)
+        features = zero_padding(features, mask)
+        coordinates = self.coordinate_head(features, obj_index) * self.scale  # (B, N, 3) m
+        confidence = torch.sigmoid(self.confidence_head(features, obj_index).squeeze(-1))
+        if mask is not None:
+            confidence = confidence.masked_fill(~mask, 0.0)
+        # the fit in float32 at least (bf16 autocast outputs are cast up; float64 stays); a
+        # tiny floor keeps every valid point in it, padded points weigh exactly 0
+        fit_dtype = torch.promote_types(coordinates.dtype, torch.float32)
+        valid = torch.ones_like(confidence) if mask is None else mask.to(confidence.dtype)
+        weights = (confidence + 1e-6 * valid).to(fit_dtype)
+        rotation, translation = rigid_fit(
+            coordinates.to(fit_dtype), points.to(fit_dtype), weights=weights
+        )
+        return CoordinateHeadOutput(coordinates, confidence, rotation, translation)

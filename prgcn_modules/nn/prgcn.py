@@ -50,16 +50,29 @@ from .._validation import (
     format_shape,
 )
 from ..errors import ConfigError, DTypeError, InputError, ShapeError
-from ..losses import POSE_FORMS, PRNLoss, adversarial_losses, pose_loss
+from ..losses import (
+    _FORM_MATCHING,
+    POSE_FORMS,
+    PRNLoss,
+    adversarial_losses,
+    coordinate_loss,
+    pose_distances,
+    pose_loss,
+)
 from ..losses import prn_loss as _prn_loss
+from ..ops import matrix_to_quaternion
 from ..ops._common import check_finite_valid, valid_mask
 from .dgcnn import DGCNN
-from .heads import PoseHead, check_obj_index, select_best
+from .heads import CoordinateHead, CoordinateHeadOutput, PoseHead, check_obj_index, select_best
 from .mmfgcn import FUSIONS, MMFGCN
 from .prn import PRN, PointDiscriminator, PRNOutput
 from .texture import TextureEncoder, bilinear_sample_at
 
-__all__ = ["PRGCN", "PRGCNConfig", "PRGCNOutput", "PRGCNLoss", "BATCH_KEYS"]
+__all__ = ["PRGCN", "PRGCNConfig", "PRGCNOutput", "PRGCNLoss", "BATCH_KEYS", "HEADS"]
+
+#: The pose heads: per-point pose hypotheses (the paper's, DenseFusion's) or per-point object
+#: coordinates and their rigid fit (:class:`~prgcn_modules.nn.heads.CoordinateHead`).
+HEADS = ("hypotheses", "coordinates")
 
 #: Keys of the data helper's collated batch that :meth:`PRGCN.loss` reads.
 BATCH_KEYS = ("model_points", "target", "symmetric", "gt_points")
@@ -89,6 +102,8 @@ class PRGCNConfig:
     pose_form: str = "densefusion"  # "paper": eq. 6 form of the pose loss
     texture_precision: str = "fp32"  # "bf16": autocast the texture encoder's convolutions
     texture_size: int | None = None  # resize every crop to S × S for the encoder; None: as is
+    head: str = "hypotheses"  # per-point poses (paper); "coordinates": object coords + fit
+    coordinate_weight: float = 1.0  # weight of the dense coordinate loss (head="coordinates")
 
 
 class PRGCNOutput(NamedTuple):
@@ -100,6 +115,9 @@ class PRGCNOutput(NamedTuple):
     - point_translations: ``(B, N, 3)`` absolute camera-frame translations per raw point
     - confidence: ``(B, N)`` in ``(0, 1)`` (0 at padded points)
     - refined: :class:`~prgcn_modules.nn.prn.PRNOutput` or ``None`` (``use_prn=False``)
+    - coordinates: ``(B, N, 3)`` object-frame coordinates per raw point with
+      ``head="coordinates"`` (then rotation/translation are their rigid fit, repeated in the
+      per-point fields, and ``confidence`` is the fit's weights); ``None`` otherwise
     """
 
     rotation: torch.Tensor
@@ -108,6 +126,7 @@ class PRGCNOutput(NamedTuple):
     point_translations: torch.Tensor
     confidence: torch.Tensor
     refined: PRNOutput | None
+    coordinates: torch.Tensor | None = None
 
 
 class PRGCNLoss(NamedTuple):
@@ -120,6 +139,7 @@ class PRGCNLoss(NamedTuple):
     - adversarial: L_adv, the generator's adversarial term (0 without PRN)
     - distance: mean over the batch of the most confident hypothesis' distance e_i (metres;
       DenseFusion's ``dis``, for logging and refine-margin schedules), detached
+    - coordinates: the dense coordinate loss (metres, ``head="coordinates"``; else None)
     """
 
     total: torch.Tensor
@@ -128,6 +148,7 @@ class PRGCNLoss(NamedTuple):
     chamfer: torch.Tensor
     adversarial: torch.Tensor
     distance: torch.Tensor
+    coordinates: torch.Tensor | None = None
 
 
 class PRGCN(nn.Module):
@@ -136,7 +157,8 @@ class PRGCN(nn.Module):
     Args (defaults from the paper; :class:`PRGCNConfig` documents each):
         num_objects, num_points, num_refined, rgb_channels, k, num_refined_samples, use_prn,
         use_mmfgcn, fusion, fused_channels, global_feature, translation, lam, beta, mu,
-        single_resolution, w, pose_form, texture_precision, texture_size.
+        single_resolution, w, pose_form, texture_precision, texture_size, head,
+        coordinate_weight.
         texture_encoder: optional replacement for the PSPNet-ResNet18 texture encoder — any
             module mapping ``(B, 3, H, W)`` in [0, 1] to ``(B, rgb_channels, H, W)``; if it has
             ``forward_at(rgb, choose) -> (B, N, C)`` that is used. Not part of the config.
@@ -177,6 +199,8 @@ class PRGCN(nn.Module):
         pose_form: str = "densefusion",
         texture_precision: str = "fp32",
         texture_size: int | None = None,
+        head: str = "hypotheses",
+        coordinate_weight: float = 1.0,
         texture_encoder: nn.Module | None = None,
     ) -> None:
         super().__init__()
@@ -185,6 +209,7 @@ class PRGCN(nn.Module):
         check_positive_int(num_refined, "num_refined")
         check_choice(fusion, "fusion", FUSIONS)
         check_choice(pose_form, "pose_form", POSE_FORMS)
+        check_choice(head, "head", HEADS)
         if texture_size is not None:
             check_positive_int(texture_size, "texture_size")
             if int(texture_size) % 8:
@@ -192,7 +217,8 @@ class PRGCN(nn.Module):
                     f"texture_size must be a multiple of 8 (the encoder's stride); got "
                     f"{texture_size}"
                 )
-        for name, value in (("lam", lam), ("beta", beta), ("mu", mu), ("w", w)):
+        weights = (("lam", lam), ("beta", beta), ("mu", mu), ("w", w))
+        for name, value in (*weights, ("coordinate_weight", coordinate_weight)):
             if not float(value) >= 0:
                 raise InputError(f"{name} must be a non-negative loss weight; got {value}")
         if use_prn and num_refined < num_refined_samples:
@@ -221,6 +247,8 @@ class PRGCN(nn.Module):
             pose_form=pose_form,
             texture_precision=texture_precision,
             texture_size=None if texture_size is None else int(texture_size),
+            head=head,
+            coordinate_weight=float(coordinate_weight),
         )
         if use_prn:
             prn: PRN | None = PRN(num_points, num_refined)
@@ -243,7 +271,10 @@ class PRGCN(nn.Module):
             fusion_kwargs["fusion"] = fusion
             fusion_kwargs["global_feature"] = self.config.global_feature
         self.fusion = fusion_cls(rgb_channels, **fusion_kwargs)
-        self.head = PoseHead(self.fusion.out_channels, num_objects, translation=translation)
+        if head == "coordinates":
+            self.head = CoordinateHead(self.fusion.out_channels, num_objects)
+        else:
+            self.head = PoseHead(self.fusion.out_channels, num_objects, translation=translation)
 
     @classmethod
     def from_config(cls, config: PRGCNConfig, **overrides) -> PRGCN:
@@ -392,6 +423,18 @@ class PRGCN(nn.Module):
             points, rgb_features, None if refined is None else refined.fine, lengths=lengths
         )  # (B, N, d)
         per_point = self.head(fused, points, obj_index, lengths=lengths)
+        if isinstance(per_point, CoordinateHeadOutput):
+            B, N, _ = points.shape
+            quaternion = matrix_to_quaternion(per_point.rotation)  # the fit, for every point
+            return PRGCNOutput(
+                per_point.rotation,
+                per_point.translation,
+                quaternion[:, None].expand(B, N, 4),
+                per_point.translation[:, None].expand(B, N, 3),
+                per_point.confidence,
+                refined,
+                per_point.coordinates,
+            )
         best = select_best(*per_point, lengths)
         return PRGCNOutput(
             best.rotation,
@@ -471,6 +514,8 @@ class PRGCN(nn.Module):
         dtype = _loss_dtype(output.point_translations)
         output = _cast_floats(output, dtype)
         model_points, target = (batch[key].to(dtype) for key in ("model_points", "target"))
+        if c.head == "coordinates":
+            return self._coordinate_loss(output, batch, model_points, target, dtype)
         with _full_precision(output.point_translations.device):
             pose = pose_loss(
                 output.point_quaternions,
@@ -494,6 +539,49 @@ class PRGCN(nn.Module):
             total = pose.loss + c.mu * prn_total
             distance = pose.best_distance.mean()
         return PRGCNLoss(total, pose.loss, prn_total, chamfer, adversarial, distance)
+
+    def _coordinate_loss(self, output, batch, model_points, target, dtype) -> PRGCNLoss:
+        """``head="coordinates"``: ADD(-S) of the fitted pose + the dense coordinate loss."""
+        _check_batch(batch, ("points", "rotation", "translation"))
+        if output.coordinates is None:
+            raise InputError("output.coordinates is None but this PRGCN has head='coordinates'")
+        c = self.config
+        with _full_precision(output.rotation.device):
+            distances = pose_distances(
+                output.rotation.to(dtype),
+                output.translation.to(dtype),
+                model_points,
+                target,
+                batch["symmetric"],
+                matching=_FORM_MATCHING[c.pose_form],
+            )
+            coordinates = coordinate_loss(
+                output.coordinates.to(dtype),
+                batch["points"].to(dtype),
+                batch["rotation"].to(dtype),
+                batch["translation"].to(dtype),
+                batch["symmetric"],
+                lengths=batch.get("lengths"),
+            )
+            pose = distances.mean() + c.coordinate_weight * coordinates
+            zero = pose.new_zeros(())
+            if c.use_prn:
+                if output.refined is None:
+                    raise InputError("output.refined is None but this PRGCN was built with use_prn")
+                prn = self.prn_loss(output.refined, batch)
+                prn_total, chamfer, adversarial = prn.loss, prn.chamfer, prn.adversarial
+            else:
+                prn_total, chamfer, adversarial = zero, zero, zero
+            total = pose + c.mu * prn_total
+        return PRGCNLoss(
+            total,
+            pose,
+            prn_total,
+            chamfer,
+            adversarial,
+            distances.detach().mean(),
+            coordinates.detach(),
+        )
 
     def prn_loss(self, prn_output: PRNOutput, batch: Mapping[str, torch.Tensor]) -> PRNLoss:
         """``L_prn = λ · L_adv + β · L_mr`` of a refined cloud, with this model's ``lam``,

@@ -381,3 +381,76 @@ def test_pose_loss_bad_options():
         pose_loss(*args, matching="both")
     with pytest.raises(InputError, match=">= 1"):
         pose_loss(*args, lengths=torch.tensor([0, 1, 1]))
+
+
+# ------------------------------------------------------------------ one pose, dense coordinates
+
+
+def _one_pose_case(batch=4, points=60, seed=3):
+    from prgcn_modules.ops import quaternion_to_matrix
+
+    gen = torch.Generator().manual_seed(seed)
+    model = (torch.rand(batch, points, 3, generator=gen) - 0.5) * 0.1
+    q = torch.randn(batch, 4, generator=gen)
+    R = quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
+    t = torch.randn(batch, 3, generator=gen) * 0.1 + torch.tensor([0.0, 0.0, 0.7])
+    target = model @ R.transpose(1, 2) + t[:, None]
+    dq = torch.randn(batch, 4, generator=gen) * 0.2 + torch.tensor([1.0, 0, 0, 0])
+    R_est = quaternion_to_matrix(dq / dq.norm(dim=-1, keepdim=True)) @ R
+    t_est = t + 0.01 * torch.randn(batch, 3, generator=gen)
+    return model, target, R, t, R_est, t_est
+
+
+def test_pose_distances_equal_add_and_add_s_of_the_metrics():
+    from prgcn_modules.losses import pose_distances
+    from prgcn_modules.metrics import add, add_s
+
+    model, target, R, t, R_est, t_est = _one_pose_case()
+    symmetric = torch.tensor([False, True, False, True])
+    got = pose_distances(
+        R_est, t_est, model, target, symmetric, matching="target_to_hypothesis"
+    )
+    want_add = add(R_est, t_est, R, t, model)
+    want_adds = add_s(R_est, t_est, R, t, model)  # GT → estimate, as target_to_hypothesis
+    want = torch.where(symmetric, want_adds, want_add)
+    torch.testing.assert_close(got, want.to(got.dtype), atol=1e-6, rtol=1e-5)
+
+
+def test_pose_distances_equal_pose_loss_with_one_hypothesis():
+    from prgcn_modules.losses import pose_distances
+
+    model, target, _, _, R_est, t_est = _one_pose_case()
+    symmetric = torch.tensor([True, False, True, False])
+    q = matrix_to_quaternion(R_est)[:, None]
+    want = pose_loss(q, t_est[:, None], torch.ones(4, 1), model, target, symmetric, w=0.0)
+    got = pose_distances(R_est, t_est, model, target, symmetric)
+    torch.testing.assert_close(got, want.distances[:, 0], atol=1e-6, rtol=1e-5)
+
+
+def test_coordinate_loss_hand_values():
+    from prgcn_modules.losses import coordinate_loss
+
+    model, _, R, t, _, _ = _one_pose_case(batch=3, points=10)
+    points = model @ R.transpose(1, 2) + t[:, None]
+    symmetric = torch.tensor([False, False, True])
+    zero = coordinate_loss(model, points, R, t, symmetric)
+    assert float(zero) < 1e-6
+    shifted = model + torch.tensor([0.01, -0.02, 0.0])  # L1 = 0.03 at every point
+    torch.testing.assert_close(
+        coordinate_loss(shifted, points, R, t, symmetric), torch.tensor(0.03), atol=1e-6, rtol=0
+    )
+    wrong_symmetric = shifted.clone()
+    wrong_symmetric[2] += 1.0  # the symmetric element does not count
+    torch.testing.assert_close(
+        coordinate_loss(wrong_symmetric, points, R, t, symmetric), torch.tensor(0.03), atol=1e-6,
+        rtol=0,
+    )
+    padded = shifted.clone()
+    padded[:, 5:] += 1.0  # padded rows do not count
+    lengths = torch.tensor([5, 5, 5])
+    torch.testing.assert_close(
+        coordinate_loss(padded, points, R, t, symmetric, lengths=lengths), torch.tensor(0.03),
+        atol=1e-6, rtol=0,
+    )
+    all_symmetric = coordinate_loss(shifted, points, R, t, torch.ones(3, dtype=torch.bool))
+    assert float(all_symmetric) == 0.0

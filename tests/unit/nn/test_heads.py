@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from prgcn_modules.errors import DTypeError, InputError, ShapeError
-from prgcn_modules.nn.heads import PoseHead, PoseHeadOutput, select_best
+from prgcn_modules.nn.heads import CoordinateHead, PoseHead, PoseHeadOutput, select_best
 from prgcn_modules.ops import quaternion_to_matrix
 
 
@@ -189,3 +189,69 @@ def test_bad_input():
         select_best(q, t, c[:, :4])
     with pytest.raises(InputError, match="lengths must be >= 1 for select_best"):
         select_best(q, t, c, torch.tensor([5, 0]))
+
+
+# ------------------------------------------------------------------ CoordinateHead
+
+
+def _posed_cloud(batch=3, count=50, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    q = torch.randn(batch, 4, generator=gen)
+    rotation = quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
+    translation = torch.tensor([0.0, 0.0, 0.7]) + 0.05 * torch.randn(batch, 3, generator=gen)
+    local = (torch.rand(batch, count, 3, generator=gen) - 0.5) * torch.tensor([0.1, 0.06, 0.04])
+    points = local @ rotation.transpose(1, 2) + translation[:, None]
+    return local, points, rotation, translation
+
+
+class _Fixed(torch.nn.Module):
+    """Stands in for a branch: returns fixed per-point values (divided by the head's scale)."""
+
+    def __init__(self, values):
+        super().__init__()
+        self.values = values
+
+    def forward(self, features, obj_index):
+        return self.values
+
+
+def test_coordinate_head_fits_the_pose_of_exact_coordinates():
+    local, points, rotation, translation = _posed_cloud()
+    head = CoordinateHead(8, 2)
+    head.coordinate_head = _Fixed(local / head.scale)
+    out = head(torch.randn(3, 50, 8), points, torch.tensor([0, 1, 0]))
+    torch.testing.assert_close(out.coordinates, local)
+    torch.testing.assert_close(out.rotation, rotation, atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.translation, translation, atol=1e-5, rtol=0)
+    assert out.confidence.shape == (3, 50) and bool((out.confidence > 0).all())
+
+
+def test_coordinate_head_padded_points_never_weigh():
+    local, points, rotation, translation = _posed_cloud()
+    garbage = local.clone()
+    garbage[:, 40:] = 5.0  # wrong coordinates on the padded rows only
+    head = CoordinateHead(8, 2)
+    head.coordinate_head = _Fixed(garbage / head.scale)
+    lengths = torch.tensor([40, 40, 40])
+    out = head(torch.randn(3, 50, 8), points, torch.tensor([0, 1, 0]), lengths=lengths)
+    assert bool((out.confidence[:, 40:] == 0).all())
+    torch.testing.assert_close(out.rotation, rotation, atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.translation, translation, atol=1e-5, rtol=0)
+
+
+def test_coordinate_head_every_parameter_gets_a_gradient_and_follows_float64():
+    _, points, _, _ = _posed_cloud()
+    torch.manual_seed(0)
+    head = CoordinateHead(8, 2, hidden_channels=(16, 8)).double()
+    out = head(torch.randn(3, 50, 8, dtype=torch.float64), points.double(), torch.tensor([0, 1, 1]))
+    assert out.rotation.dtype == torch.float64
+    (out.rotation.sum() + out.translation.sum() + out.coordinates.sum()).backward()
+    assert all(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in head.parameters())
+
+
+def test_coordinate_head_bad_input():
+    with pytest.raises(InputError, match="scale must be a positive length"):
+        CoordinateHead(8, 2, scale=0)
+    head = CoordinateHead(8, 2)
+    with pytest.raises(InputError, match="obj_index must lie in"):
+        head(torch.randn(1, 10, 8), torch.randn(1, 10, 3), torch.tensor([2]))

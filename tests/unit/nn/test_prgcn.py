@@ -614,3 +614,47 @@ def test_texture_size_samples_the_resized_crop_at_each_pixel_centre():
 def test_bad_texture_size():
     with pytest.raises(InputError, match="texture_size must be a multiple of 8"):
         PRGCN(3, texture_size=30)
+
+
+# ------------------------------------------------------------------ head="coordinates"
+
+
+def test_coordinate_head_model_outputs_the_fit_and_trains_every_parameter():
+    model = _model(head="coordinates")
+    batch = make_batch(batch=3)
+    out = run(model, batch)
+    assert out.coordinates.shape == (3, 100, 3)
+    torch.testing.assert_close(torch.linalg.det(out.rotation), torch.ones(3), atol=1e-5, rtol=0)
+    # the per-point fields repeat the one fitted pose
+    torch.testing.assert_close(out.point_translations, out.translation[:, None].expand(3, 100, 3))
+    R = quaternion_to_matrix(out.point_quaternions[:, 0])
+    torch.testing.assert_close(R, out.rotation, atol=1e-5, rtol=0)
+    losses = model.loss(out, batch)
+    assert float(losses.coordinates) > 0
+    torch.testing.assert_close(
+        losses.pose, losses.distance + model.config.coordinate_weight * losses.coordinates
+    )
+    losses.total.backward()
+    missing = [
+        n for n, p in model.named_parameters() if p.grad is None and "discriminator" not in n
+    ]
+    assert not missing
+
+
+def test_coordinate_head_loss_is_zero_pose_error_for_exact_coordinates():
+    """Coordinates equal to the truth fit the GT pose: the distance term vanishes."""
+    model = _model(head="coordinates", use_prn=False)
+    batch = make_batch(batch=2)
+    truth = (batch["points"] - batch["translation"][:, None]) @ batch["rotation"]
+    fake = PRGCNOutput(
+        batch["rotation"], batch["translation"], None, batch["translation"][:, None],
+        torch.ones(2, 100), None, truth,
+    )
+    losses = model.loss(fake._replace(point_quaternions=torch.zeros(2, 100, 4)), batch)
+    assert float(losses.coordinates) < 1e-6
+    assert float(losses.distance) < 1e-6
+
+
+def test_bad_head():
+    with pytest.raises(InputError, match="head must be one of"):
+        PRGCN(3, head="keypoints")
