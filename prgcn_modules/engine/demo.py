@@ -40,6 +40,8 @@ DEMO_CONFIG: dict[str, Any] = {
         "k": 16,  # graph neighbours (paper 30)
         "fused_channels": [256, 256],  # T widths (d = 256)
         "texture_size": 64,  # every crop resized to 64 x 64: one encoder call per batch
+        "head": "coordinates",  # dense object coordinates + rigid fit: learns in minutes
+        "point_colour": True,  # each point's own pixel colour beside the texture features
     },
     "data": {
         "num_points": 100,  # N as the paper
@@ -62,7 +64,8 @@ DEMO_CONFIG: dict[str, Any] = {
         "keep_last": 1,
         "log_every_steps": 10,
         "val_samples": 96,
-        "optim": {"lr": 1e-3, "schedule": "cosine", "warmup_steps": 40},
+        "bf16": True,  # bfloat16 autocast: 1.7x the fp32 steps on this machine (AMX)
+        "optim": {"lr": 1e-3, "schedule": "cosine", "warmup_steps": 40, "grad_clip_norm": 10.0},
     },
     "eval": {"batch_size": 32},
 }

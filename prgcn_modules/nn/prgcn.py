@@ -103,6 +103,7 @@ class PRGCNConfig:
     texture_precision: str = "fp32"  # "bf16": autocast the texture encoder's convolutions
     texture_size: int | None = None  # resize every crop to S × S for the encoder; None: as is
     head: str = "hypotheses"  # per-point poses (paper); "coordinates": object coords + fit
+    point_colour: bool = False  # also give the fusion each point's own pixel colour (3 channels)
     coordinate_weight: float = 1.0  # weight of the dense coordinate loss (head="coordinates")
 
 
@@ -158,7 +159,7 @@ class PRGCN(nn.Module):
         num_objects, num_points, num_refined, rgb_channels, k, num_refined_samples, use_prn,
         use_mmfgcn, fusion, fused_channels, global_feature, translation, lam, beta, mu,
         single_resolution, w, pose_form, texture_precision, texture_size, head,
-        coordinate_weight.
+        coordinate_weight, point_colour.
         texture_encoder: optional replacement for the PSPNet-ResNet18 texture encoder — any
             module mapping ``(B, 3, H, W)`` in [0, 1] to ``(B, rgb_channels, H, W)``; if it has
             ``forward_at(rgb, choose) -> (B, N, C)`` that is used. Not part of the config.
@@ -201,6 +202,7 @@ class PRGCN(nn.Module):
         texture_size: int | None = None,
         head: str = "hypotheses",
         coordinate_weight: float = 1.0,
+        point_colour: bool = False,
         texture_encoder: nn.Module | None = None,
     ) -> None:
         super().__init__()
@@ -249,6 +251,7 @@ class PRGCN(nn.Module):
             texture_size=None if texture_size is None else int(texture_size),
             head=head,
             coordinate_weight=float(coordinate_weight),
+            point_colour=bool(point_colour),
         )
         if use_prn:
             prn: PRN | None = PRN(num_points, num_refined)
@@ -270,7 +273,7 @@ class PRGCN(nn.Module):
         if use_mmfgcn:
             fusion_kwargs["fusion"] = fusion
             fusion_kwargs["global_feature"] = self.config.global_feature
-        self.fusion = fusion_cls(rgb_channels, **fusion_kwargs)
+        self.fusion = fusion_cls(rgb_channels + (3 if point_colour else 0), **fusion_kwargs)
         if head == "coordinates":
             self.head = CoordinateHead(self.fusion.out_channels, num_objects)
         else:
@@ -418,6 +421,11 @@ class PRGCN(nn.Module):
         rgb_features = self.texture_features(rgb_crop, choose, crop_sizes=crop_sizes).to(
             points.dtype
         )  # (B, N, C_rgb)
+        if self.config.point_colour:  # the chosen pixels' own colours, centred: (B, N, 3)
+            B, N, _ = points.shape
+            flat = rgb_crop.reshape(B, 3, -1)
+            colour = flat.gather(2, choose[:, None, :].expand(B, 3, N)).transpose(1, 2)
+            rgb_features = torch.cat([rgb_features, colour.to(points.dtype) - 0.5], dim=-1)
         refined = self.prn(points, lengths=lengths) if self.prn is not None else None
         fused = self.fusion(
             points, rgb_features, None if refined is None else refined.fine, lengths=lengths

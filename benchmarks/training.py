@@ -1,0 +1,69 @@
+"""Training throughput at batch 32: the path before the learning work against today's, one run.
+
+    python benchmarks/training.py               # demo and paper-size models, 4 timed steps each
+    python benchmarks/training.py --steps 2     # quicker
+
+Each row is :func:`prgcn_modules.engine.bench.benchmark_training` (the trainer's own joint
+step: texture encoder, PRN, MMF-GCN, heads, losses, backward, Adam, the discriminator step;
+data loading included) on the demo's generated dataset, with the model section and precision
+of the row. The "before" rows are the configuration as it stood before the learning issue
+(native crop sizes, so one texture-encoder call per crop size in a batch; per-point pose
+hypotheses; fp32); the "after" rows are the defaults the demo and the LM-O recipe use now
+(crops resized to 64 × 64 for one encoder call; dense coordinates + rigid fit) with and without
+bf16 autocast. Rows alternate model by model, so a busy machine slows both sides alike; the
+ratio column is against the "before" row of the same model, measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import platform
+import time
+
+import torch
+
+from prgcn_modules.engine.bench import benchmark_training
+from prgcn_modules.engine.demo import demo_config
+
+DEMO = {"num_refined": 128, "num_refined_samples": 64, "k": 16, "fused_channels": [256, 256]}
+PAPER: dict = {}  # PRGCNConfig's defaults: M = 512, S = 100, k = 30, d = 512
+BEFORE = {"head": "hypotheses", "texture_size": None, "point_colour": False}
+AFTER = {"head": "coordinates", "texture_size": 64, "point_colour": True}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=4)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    rows = []
+    for name, size in (("demo", DEMO), ("paper", PAPER)):
+        base = None
+        for label, model, bf16 in (
+            ("before (native crops, hypotheses, fp32)", {**size, **BEFORE}, False),
+            ("after (64² crops, coordinates, fp32)", {**size, **AFTER}, False),
+            ("after (64² crops, coordinates, bf16)", {**size, **AFTER}, True),
+        ):
+            config = demo_config(overrides=[f"train.bf16={str(bf16).lower()}"])
+            config = dataclasses.replace(config, model=model)  # the row's whole model section
+            result = benchmark_training(
+                config, batch_size=32, steps=args.steps, threads=args.threads, print_fn=None
+            )
+            rate = result["samples_per_second"]
+            base = base or rate
+            rows.append((name, label, rate, rate / base))
+            print(f"{name:5s} {label:42s} {rate:7.2f} samples/s  {rate / base:5.2f}x", flush=True)
+    print()
+    print(
+        f"{platform.node()} {time.strftime('%Y-%m-%d')} torch {torch.__version__}, "
+        f"{args.threads} threads, batch 32, {args.steps} timed steps"
+    )
+    print("| model | path | samples/s | vs before |")
+    print("|---|---|--:|--:|")
+    for name, label, rate, ratio in rows:
+        print(f"| {name} | {label} | {rate:.2f} | {ratio:.2f}× |")
+
+
+if __name__ == "__main__":
+    main()
