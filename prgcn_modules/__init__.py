@@ -46,6 +46,10 @@ _EXPORTS = {
     "bilinear_sample_at": "nn",
     "load_resnet18_state_dict": "nn",
     "select_best": "nn",
+    "hookimpl": "hookspecs",
+    "register_module": "registry",
+    "create_module": "registry",
+    "list_modules": "registry",
 }
 
 __getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
@@ -80,3 +84,4 @@ __all__ += [
     "PRNLoss",
     "PoseLoss",
 ]
+__all__ += ["hookimpl", "register_module", "create_module", "list_modules"]

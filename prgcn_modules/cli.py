@@ -7,6 +7,7 @@ Subcommands::
                                                         depth and masks (e.g. real LM-O)
     prgcn train | eval | infer | demo | bench           the engine's commands
                                                         (prgcn_modules.engine.commands)
+    prgcn plugins                                       loaded plugins, registered names
 
 Each subcommand is one :class:`Subcommand` in :data:`SUBCOMMANDS`: a function that adds its
 arguments to an ``argparse`` parser and a function that runs it and returns the exit code.
@@ -27,6 +28,7 @@ from pathlib import Path
 
 from .engine.commands import ENGINE_COMMANDS
 from .errors import PrgcnError
+from .plugins import PLUGINS_COMMAND
 
 __all__ = ["Subcommand", "SUBCOMMANDS", "build_parser", "main"]
 
@@ -262,6 +264,7 @@ SUBCOMMANDS: list[Subcommand] = [
         run_render_depth,
     ),
     *(Subcommand(*command) for command in ENGINE_COMMANDS),
+    Subcommand(*PLUGINS_COMMAND),
 ]
 
 

@@ -7,14 +7,18 @@
 - :func:`object_metadata` — the object list saved in checkpoints (ids in class order, names,
   diameters, symmetric flags, boxes, surface points to draw), so ``eval`` and ``infer`` need
   nothing but the checkpoint and the images;
-- :func:`build_model` / :func:`load_trained_model` — PR-GCN from the ``model`` section (its
-  keys are :class:`prgcn_modules.nn.prgcn.PRGCNConfig` fields, validated with the same
-  messages as the rest of the config).
+- :func:`build_model` / :func:`load_trained_model` — the model ``model.type`` names in the
+  models registry (:mod:`prgcn_modules.registry`; default ``"prgcn"``), built from the rest of
+  the ``model`` section (for ``prgcn`` and ``dgcnn-baseline`` its keys are
+  :class:`prgcn_modules.nn.prgcn.PRGCNConfig` fields, validated with the same messages as the
+  rest of the config) and checked against the engine's model contract
+  (:func:`check_trainable_model`).
 """
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
 from collections.abc import Mapping
@@ -24,9 +28,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..errors import CheckpointError, ConfigError
+from ..errors import CheckpointError, ConfigError, PluginError, UnknownModuleError
 from .checkpoint import load_checkpoint, load_module_state
-from .config import DataConfig, RunConfig, SynthConfig, config_from_dict, validate_section
+from .config import (
+    DEFAULT_MODEL_TYPE,
+    DataConfig,
+    RunConfig,
+    SynthConfig,
+    config_from_dict,
+    validate_section,
+)
 from .distributed import DistContext, barrier
 
 __all__ = [
@@ -37,6 +48,10 @@ __all__ = [
     "open_sample_dataset",
     "object_metadata",
     "model_config",
+    "model_type",
+    "build_prgcn",
+    "build_dgcnn_baseline",
+    "check_trainable_model",
     "build_model",
     "load_trained_model",
 ]
@@ -136,22 +151,132 @@ def object_metadata(bop, *, num_points: int = 500, seed: int = 0) -> dict[str, A
     }
 
 
+def model_type(model: Mapping[str, Any]) -> str:
+    """``model.type`` of a ``model`` section: the models-registry name (default ``"prgcn"``)."""
+    name = model.get("type", DEFAULT_MODEL_TYPE)
+    if not isinstance(name, str) or not name:
+        raise ConfigError(
+            f"config key 'model.type' must be a model name such as 'prgcn'; got {name!r}"
+        )
+    return name
+
+
+def _with_data_sizes(
+    model: Mapping[str, Any], *, num_objects: int, num_points: int
+) -> tuple[dict[str, Any], set[str]]:
+    """The ``model`` section less ``type``, plus the data's sizes; also the keys the data gave."""
+    section = {key: value for key, value in model.items() if key != "type"}
+    given = set()
+    for key, value in (("num_objects", num_objects), ("num_points", num_points)):
+        if key in section:
+            if int(section[key]) != value:
+                raise ConfigError(
+                    f"model.{key} is {section[key]} but the data gives {value}; leave it out"
+                )
+        else:
+            given.add(key)
+        section[key] = value
+    return section, given
+
+
 def model_config(model: Mapping[str, Any], *, num_objects: int, num_points: int):
     """The :class:`PRGCNConfig` of a run: the ``model`` section plus the dataset's sizes.
 
     ``num_objects`` comes from the dataset and ``num_points`` from ``data.num_points`` unless
-    the section sets them; a section that contradicts the data is a ConfigError.
+    the section sets them; a section that contradicts the data is a ConfigError. ``type`` is
+    not a PRGCNConfig field and is left out.
     """
     from ..nn.prgcn import PRGCNConfig
 
-    section = dict(model)
-    for key, value in (("num_objects", num_objects), ("num_points", num_points)):
-        if key in section and int(section[key]) != value:
-            raise ConfigError(
-                f"model.{key} is {section[key]} but the data gives {value}; leave it out"
-            )
-        section[key] = value
+    section, _ = _with_data_sizes(model, num_objects=num_objects, num_points=num_points)
     return validate_section(PRGCNConfig, section, "model")
+
+
+def build_prgcn(**options: Any) -> torch.nn.Module:
+    """``model.type: prgcn`` — :class:`~prgcn_modules.nn.prgcn.PRGCN` from PRGCNConfig fields.
+
+    ``options`` are :class:`~prgcn_modules.nn.prgcn.PRGCNConfig` fields (``num_objects``
+    required); an unknown one is a ConfigError naming ``model.<key>`` and close matches.
+    """
+    from ..nn.prgcn import PRGCN, PRGCNConfig
+
+    return PRGCN.from_config(validate_section(PRGCNConfig, options, "model"))
+
+
+def build_dgcnn_baseline(**options: Any) -> torch.nn.Module:
+    """``model.type: dgcnn-baseline`` — PR-GCN with a plain DGCNN in place of MMF-GCN.
+
+    The paper's Table 5 baseline: the per-point features and the refined cloud concatenated
+    into one dynamic-graph CNN (:class:`~prgcn_modules.nn.dgcnn.DGCNN`), everything else as
+    :func:`build_prgcn` (``use_mmfgcn=False``; other PRGCNConfig fields as given).
+    """
+    from ..nn.prgcn import PRGCNConfig
+
+    if "use_mmfgcn" in options and validate_section(PRGCNConfig, options, "model").use_mmfgcn:
+        raise ConfigError(
+            "model.use_mmfgcn must be false for model.type 'dgcnn-baseline' (it is the model "
+            "without MMF-GCN); use model.type=prgcn for MMF-GCN"
+        )
+    return build_prgcn(**{**options, "use_mmfgcn": False})
+
+
+def check_trainable_model(model: Any, *, name: str = "model", where: str = "") -> None:
+    """Raise PluginError unless ``model`` keeps the engine's model contract (statically).
+
+    The contract (:class:`prgcn_modules.engine.train.TrainableModel`, docs/plugins.md): an
+    ``nn.Module`` whose ``forward`` takes ``(rgb_crop, choose, points, obj_index,
+    crop_sizes=...)`` (:func:`forward_batch`) and returns an output with ``rotation``
+    ``(B, 3, 3)``, ``translation`` ``(B, 3)``, ``confidence`` ``(B, N)`` and ``refined`` (a
+    PRNOutput or None); a ``loss(output, batch)`` returning a NamedTuple with ``total`` and
+    ``pose``; ``prn`` (a module or None) — when a module, also ``prn_loss(prn_output,
+    batch)``; ``discriminator`` (a module or None) — when a module, also
+    ``discriminator_loss(refined, batch)``. What is checked here: the type, the forward
+    signature and the attributes; the outputs are the model's to get right.
+
+    Args:
+        model: what a models-registry factory returned.
+        name: the ``model.type`` it was built for, for the message.
+        where: where the factory is defined and who registered it, for the message.
+    """
+    problems = []
+    if not isinstance(model, torch.nn.Module):
+        problems.append(f"it is a {type(model).__name__}, not a torch.nn.Module")
+    else:
+        try:
+            inspect.signature(model.forward).bind(*INPUT_KEYS, crop_sizes=None)
+        except TypeError as error:
+            problems.append(
+                "its forward cannot be called as forward(rgb_crop, choose, points, obj_index, "
+                f"crop_sizes=...): {error}"
+            )
+        except ValueError:  # a builtin without a signature: let the call decide
+            pass
+        if not callable(getattr(model, "loss", None)):
+            problems.append("it has no method loss(output, batch)")
+        prn = getattr(model, "prn", None)
+        if prn is not None:
+            if not callable(prn):
+                problems.append(f"its prn is a {type(prn).__name__}, neither a module nor None")
+            if not callable(getattr(model, "prn_loss", None)):
+                problems.append("it has a prn but no method prn_loss(prn_output, batch)")
+        discriminator = getattr(model, "discriminator", None)
+        if discriminator is not None:
+            if not isinstance(discriminator, torch.nn.Module):
+                problems.append(
+                    f"its discriminator is a {type(discriminator).__name__}, neither a "
+                    "module nor None"
+                )
+            if not callable(getattr(model, "discriminator_loss", None)):
+                problems.append(
+                    "it has a discriminator but no method discriminator_loss(refined, batch)"
+                )
+    if problems:
+        source = f" ({where})" if where else ""
+        raise PluginError(
+            f"model.type {name!r}{source} does not keep the engine's model contract: "
+            + "; ".join(problems)
+            + ". See docs/plugins.md, 'The model contract'"
+        )
 
 
 #: The collated batch's keys a PRGCN-like model is called with (positional), then
@@ -171,11 +296,51 @@ def forward_batch(model: Any, batch: Mapping[str, torch.Tensor]) -> Any:
 
 
 def build_model(config: RunConfig, *, num_objects: int) -> torch.nn.Module:
-    """PR-GCN as the config describes (weights from torch's generator: seed first)."""
-    from ..nn.prgcn import PRGCN
+    """The model ``config.model.type`` names, built from the ``model`` section.
 
-    cfg = model_config(config.model, num_objects=num_objects, num_points=config.data.num_points)
-    return PRGCN.from_config(cfg)
+    The models-registry entry (built-ins ``prgcn`` and ``dgcnn-baseline``, or a plugin's) is
+    called with the section's other keys as keyword arguments, plus ``num_objects`` (from the
+    dataset) and ``num_points`` (``data.num_points``) unless the factory takes neither (and no
+    ``**kwargs``). Weights come from torch's generator: seed first.
+
+    Raises:
+        UnknownModuleError: no model of that name (lists close matches and the plugins).
+        ConfigError: the section contradicts the data, or holds a key the factory does not take.
+        PluginError: the built model does not keep the engine's contract
+            (:func:`check_trainable_model`).
+    """
+    from ..registry import get_registry
+
+    name = model_type(config.model)
+    entry = get_registry("models").entry(name)
+    options, from_data = _with_data_sizes(
+        config.model, num_objects=num_objects, num_points=config.data.num_points
+    )
+    try:
+        parameters = inspect.signature(entry.obj).parameters.values()
+    except (TypeError, ValueError):  # no signature to read: pass everything
+        parameters = None
+    if parameters is not None:
+        accepted = {p.name for p in parameters if p.kind is not inspect.Parameter.VAR_POSITIONAL}
+        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+            for key in from_data - accepted:
+                del options[key]
+            unknown = sorted(set(options) - accepted)
+            if unknown:
+                import difflib
+
+                hints = []
+                for key in unknown:
+                    close = difflib.get_close_matches(key, sorted(accepted), n=1)
+                    hint = f" (did you mean model.{close[0]}?)" if close else ""
+                    hints.append(f"model.{key}{hint}")
+                raise ConfigError(
+                    f"model.type {name!r} ({entry.describe()}) does not take "
+                    f"{', '.join(hints)}; it takes {', '.join(sorted(accepted)) or 'no keys'}"
+                )
+    model = entry.obj(**options)
+    check_trainable_model(model, name=name, where=entry.describe())
+    return model
 
 
 def load_trained_model(
@@ -194,7 +359,13 @@ def load_trained_model(
     except ConfigError as error:
         raise CheckpointError(f"checkpoint {path} holds an unusable config: {error}") from error
     objects = state["objects"]
-    model = build_model(config, num_objects=len(objects["obj_ids"]))
+    try:
+        model = build_model(config, num_objects=len(objects["obj_ids"]))
+    except UnknownModuleError as error:
+        raise CheckpointError(
+            f"checkpoint {path} holds a model.type that is not registered: {error}. "
+            "Install the plugin that provides it"
+        ) from error
     load_module_state(model, state["model"], name="model", source=path)
     model.to(device).eval()
     return model, state, config

@@ -15,9 +15,11 @@ Example::
     cfg.train.optim.lr            # 0.0001
     save_config(cfg, "runs/x/config.yaml")
 
-The ``model`` section is a free mapping of keyword arguments for the model's own config class
-(:class:`prgcn_modules.nn.prgcn.PRGCNConfig`); it is validated against that class when the
-model is built (:func:`validate_section`), with the same error messages.
+The ``model`` section is a free mapping: ``type`` names the model in the models registry
+(:mod:`prgcn_modules.registry`; ``"prgcn"`` when left out, and the resolved config always holds
+it), the other keys are keyword arguments for that model (for ``prgcn``, the fields of
+:class:`prgcn_modules.nn.prgcn.PRGCNConfig`); they are validated when the model is built
+(:func:`prgcn_modules.engine.build.build_model`), with the same error messages.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from ..errors import ConfigError
 from ..io import atomic_write_text
 
 __all__ = [
+    "DEFAULT_MODEL_TYPE",
     "SynthConfig",
     "DataConfig",
     "OptimConfig",
@@ -55,6 +58,9 @@ __all__ = [
 ]
 
 T = TypeVar("T")
+
+#: ``model.type`` when a config leaves it out: the models-registry name of PR-GCN.
+DEFAULT_MODEL_TYPE = "prgcn"
 
 
 @dataclass(frozen=True)
@@ -164,10 +170,15 @@ class RunConfig:
     """Everything one ``prgcn train`` / ``eval`` run needs; written to OUT/config.yaml."""
 
     output_dir: str = "out/prgcn"
-    model: dict[str, Any] = field(default_factory=dict)  # PRGCNConfig keyword arguments
+    model: dict[str, Any] = field(default_factory=dict)  # type (default "prgcn") + its kwargs
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        # The resolved config (config.yaml, every checkpoint) names its model type.
+        if isinstance(self.model, Mapping) and "type" not in self.model:
+            object.__setattr__(self, "model", {"type": DEFAULT_MODEL_TYPE, **self.model})
 
 
 # --------------------------------------------------------------------------------------------

@@ -52,7 +52,7 @@ def test_file_and_overrides_round_trip(tmp_path, suffix):
     assert config.train.bf16 is True
     assert config.data.scene_ids == (1, 2)
     assert config.data.root == "/data/lmo"
-    assert config.model == {"num_refined": 64}
+    assert config.model == {"type": "prgcn", "num_refined": 64}  # model.type filled in
     path = save_config(config, tmp_path / f"config{suffix}")
     again = load_config(path)
     assert again == config
