@@ -52,8 +52,8 @@ def register_into(
         kind: which of our registries: ``"modules"`` (default), ``"models"``, ``"adapters"``
             or ``"datasets"``.
         names: only these of our names (default: all of them, plugins' included).
-        prefix: put before every name in ``registry`` (``"prgcn."`` gives ``prgcn.prn``), to
-            keep clear of the host's own names.
+        prefix: put before every name in ``registry`` (``"prgcn_"`` gives ``prgcn_prn``), to
+            keep clear of the host's own names; no dot (mmengine reads ``a.b`` as scope ``a``).
         force: replace names the host registry already has (mmengine's ``force``).
 
     Raises:
@@ -68,6 +68,11 @@ def register_into(
         )
     if kind not in KINDS:
         raise InputError(f"kind must be one of {list(KINDS)}; got {kind!r}")
+    if not isinstance(prefix, str) or "." in prefix:
+        raise InputError(
+            f"prefix must be a string without '.' (mmengine reads 'a.b' as scope 'a'); "
+            f"got {prefix!r}"
+        )
     ours = get_registry(kind)
     entries = ours.entries() if names is None else [ours.entry(name) for name in names]
     if not force:
@@ -77,7 +82,7 @@ def register_into(
                 raise DuplicateModuleError(
                     f"{prefix + entry.name!r} is taken in mmengine registry "
                     f"{registry.name!r} by {taken.__module__}.{taken.__qualname__}; ours is "
-                    f"{entry.describe()}. Pass prefix='prgcn.' (or force=True to replace it)"
+                    f"{entry.describe()}. Pass prefix='prgcn_' (or force=True to replace it)"
                 )
     used = []
     for entry in entries:

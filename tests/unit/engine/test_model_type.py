@@ -1,0 +1,196 @@
+"""``model.type`` resolves through the models registry; the engine's model contract is checked."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from engine_standin import TinyModel
+
+from prgcn_modules import PRGCN, hookimpl
+from prgcn_modules.engine.build import (
+    build_model,
+    check_trainable_model,
+    load_trained_model,
+    model_type,
+)
+from prgcn_modules.engine.checkpoint import save_checkpoint
+from prgcn_modules.engine.config import RunConfig, config_to_dict, load_config
+from prgcn_modules.engine.train import export_model
+from prgcn_modules.errors import CheckpointError, ConfigError, PluginError, UnknownModuleError
+from prgcn_modules.nn.dgcnn import DGCNN
+from prgcn_modules.nn.mmfgcn import MMFGCN
+from prgcn_modules.plugins import register_plugin, reset_plugins
+
+SMALL = ["model.num_refined=16", "model.num_refined_samples=8", "model.k=4"]
+
+
+@pytest.fixture(autouse=True)
+def fresh_plugins():
+    reset_plugins()
+    yield
+    reset_plugins()
+
+
+def tiny_model(num_objects, num_points=8, use_prn=True):
+    return TinyModel(num_objects=num_objects, use_prn=use_prn)
+
+
+def no_sizes_model(use_prn=False):
+    return TinyModel(num_objects=2, use_prn=use_prn)
+
+
+class NotAModule:
+    def loss(self, output, batch):
+        return output
+
+
+class WrongForward(torch.nn.Module):
+    prn = None
+    discriminator = None
+
+    def forward(self, points):
+        return points
+
+    def loss(self, output, batch):
+        return output
+
+
+class PrnWithoutItsLoss(TinyModel):
+    prn_loss = None
+
+
+class ModelsPlugin:
+    @hookimpl
+    def prgcn_register_models(self, registry):
+        registry.register_module("tiny", module=tiny_model)
+        registry.register_module("no-sizes", module=no_sizes_model)
+        registry.register_module("not-a-module", module=lambda **_: NotAModule())
+        registry.register_module("wrong-forward", module=lambda **_: WrongForward())
+        registry.register_module("prn-no-loss", module=lambda **_: PrnWithoutItsLoss())
+
+
+@pytest.fixture
+def models_plugin():
+    register_plugin(ModelsPlugin(), name="test-models")
+
+
+def config(*overrides):
+    return load_config(overrides=list(overrides))
+
+
+def test_the_resolved_config_names_its_model_type():
+    assert RunConfig().model == {"type": "prgcn"}
+    assert config("model.k=4").model == {"type": "prgcn", "k": 4}
+    assert config("model.type=tiny").model == {"type": "tiny"}
+    assert config_to_dict(config())["model"]["type"] == "prgcn"
+    assert model_type({}) == "prgcn"
+    with pytest.raises(ConfigError, match=r"'model.type' must be a model name .*got 3"):
+        model_type({"type": 3})
+
+
+def test_prgcn_is_the_default_and_dgcnn_baseline_is_table_5s():
+    model = build_model(config(*SMALL), num_objects=3)
+    assert type(model) is PRGCN and isinstance(model.fusion, MMFGCN)
+    baseline = build_model(config(*SMALL, "model.type=dgcnn-baseline"), num_objects=3)
+    assert type(baseline) is PRGCN and isinstance(baseline.fusion, DGCNN)
+    assert baseline.prn is not None  # the same model but its fusion
+    with pytest.raises(ConfigError, match="model.use_mmfgcn must be false for model.type"):
+        build_model(
+            config(*SMALL, "model.type=dgcnn-baseline", "model.use_mmfgcn=true"), num_objects=3
+        )
+
+
+def test_prgcn_keys_keep_their_messages():
+    with pytest.raises(ConfigError, match=r"unknown config key 'model.kk'; did you mean 'model.k'"):
+        build_model(config("model.kk=3"), num_objects=3)
+    with pytest.raises(ConfigError, match="model.num_objects is 4 but the data gives 3"):
+        build_model(config("model.num_objects=4"), num_objects=3)
+
+
+def test_a_registered_model_gets_its_section_and_the_data_sizes(models_plugin):
+    model = build_model(config("model.type=tiny", "model.use_prn=false"), num_objects=5)
+    assert type(model) is TinyModel and model.num_objects == 5 and model.prn is None
+    # a factory that takes neither size gets neither
+    assert type(build_model(config("model.type=no-sizes"), num_objects=5)) is TinyModel
+
+
+def test_a_key_the_factory_does_not_take_is_a_config_error(models_plugin):
+    with pytest.raises(
+        ConfigError,
+        match=r"model.type 'tiny' \(.*tiny_model .*registered by plugin 'test-models'.*\) does "
+        r"not take model.use_pnr \(did you mean model.use_prn\?\); it takes num_objects, "
+        r"num_points, use_prn",
+    ):
+        build_model(config("model.type=tiny", "model.use_pnr=false"), num_objects=2)
+
+
+def test_an_unknown_type_lists_close_matches(models_plugin):
+    with pytest.raises(
+        UnknownModuleError, match=r"no models entry named 'tyni'; did you mean 'tiny'"
+    ):
+        build_model(config("model.type=tyni"), num_objects=2)
+
+
+@pytest.mark.parametrize(
+    ("name", "problem"),
+    [
+        ("not-a-module", "it is a NotAModule, not a torch.nn.Module"),
+        (
+            "wrong-forward",
+            r"its forward cannot be called as forward\(rgb_crop, choose, points, obj_index, "
+            r"crop_sizes=...\)",
+        ),
+        ("prn-no-loss", r"it has a prn but no method prn_loss\(prn_output, batch\)"),
+    ],
+)
+def test_a_model_breaking_the_contract_is_a_clear_error(models_plugin, name, problem):
+    with pytest.raises(
+        PluginError,
+        match=rf"model.type '{name}' \(.*registered by plugin 'test-models'.*\) does not keep "
+        rf"the engine's model contract: {problem}.*docs/plugins.md",
+    ):
+        build_model(config(f"model.type={name}"), num_objects=2)
+
+
+def test_the_contract_check_accepts_what_the_engine_trains():
+    check_trainable_model(TinyModel())
+    check_trainable_model(TinyModel(use_prn=False))
+    with pytest.raises(PluginError, match="it has no method loss"):
+        check_trainable_model(torch.nn.Linear(2, 2))
+    with pytest.raises(PluginError, match="discriminator is a str"):
+        model = TinyModel()
+        model.__dict__["discriminator"] = "a string"
+        check_trainable_model(model)
+
+
+def test_the_checkpoint_records_the_type_and_reloads_the_model(models_plugin, tmp_path):
+    cfg = config("model.type=tiny", "model.use_prn=false")
+    model = build_model(cfg, num_objects=2)
+    objects = {"obj_ids": [1, 2]}
+    path = export_model(tmp_path / "model.pt", model, config=cfg, metadata={"objects": objects})
+    assert torch.load(path, weights_only=True)["config"]["model"] == {
+        "type": "tiny",
+        "use_prn": False,
+    }
+    loaded, _, loaded_config = load_trained_model(path)
+    assert type(loaded) is TinyModel and loaded_config.model["type"] == "tiny"
+    for name, tensor in model.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[name], tensor)
+    reset_plugins()  # the plugin is gone: the checkpoint says what is missing
+    with pytest.raises(
+        CheckpointError,
+        match=r"holds a model.type that is not registered: "
+        r"no models entry named 'tiny'.*Install the plugin",
+    ):
+        load_trained_model(path)
+
+
+def test_old_checkpoints_without_a_type_are_prgcn(tmp_path):
+    cfg = config(*SMALL)
+    model = build_model(cfg, num_objects=2)
+    data = config_to_dict(cfg)
+    del data["model"]["type"]  # as written before model.type existed
+    state = {"model": model.state_dict(), "config": data, "objects": {"obj_ids": [1, 2]}}
+    path = save_checkpoint(tmp_path / "old.pt", state)
+    loaded, _, loaded_config = load_trained_model(path)
+    assert type(loaded) is PRGCN and loaded_config.model["type"] == "prgcn"
