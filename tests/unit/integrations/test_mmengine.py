@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from mmengine.registry import Registry
@@ -88,3 +90,16 @@ def test_bad_arguments():
         register_into(Registry("model", scope="prgcn_test"), "model")
     with pytest.raises(InputError, match="prefix must be a string without '.'"):
         register_into(Registry("model", scope="prgcn_test"), prefix="prgcn.")
+
+
+def test_the_mmengine_extra_is_declared_and_installed_by_make():
+    from importlib import metadata
+    from pathlib import Path
+
+    requires = metadata.requires("prgcn-modules") or []
+    assert 'mmengine-lite>=0.10; extra == "mmengine"' in requires
+    makefile = (Path(__file__).resolve().parents[3] / "Makefile").read_text()
+    extras = re.search(r"pip install --quiet -e '\.\[([a-z0-9,]+)\]'", makefile).group(1)
+    assert set(metadata.metadata("prgcn-modules").get_all("Provides-Extra")) <= set(
+        extras.split(",")
+    )
