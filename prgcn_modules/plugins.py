@@ -89,6 +89,7 @@ class BuiltinPlugin:
             MMFGCN,
             PRGCN,
             PRN,
+            CoordinateHead,
             EdgeConv,
             PointDiscriminator,
             PoseHead,
@@ -104,6 +105,7 @@ class BuiltinPlugin:
             ("texture_encoder", TextureEncoder),
             ("resnet18_backbone", ResNet18Backbone),
             ("pose_head", PoseHead),
+            ("coordinate_head", CoordinateHead),
             ("point_discriminator", PointDiscriminator),
             ("dgcnn", DGCNN),
         ):

@@ -28,6 +28,7 @@ from prgcn_modules.registry import KINDS, get_registry
 
 BUILTIN_NAMES = {
     "modules": [
+        "coordinate_head",
         "dgcnn",
         "edge_conv",
         "mmf_gcn",
