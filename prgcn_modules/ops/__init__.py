@@ -76,3 +76,33 @@ __all__ = [
     "rigid_fit",
     "rigid_fit_naive",
 ]
+
+from .grouping import (  # noqa: E402 - appended: PointNet++ neighbourhoods (PVN3D host)
+    BALL_CHUNK_ELEMENTS,
+    THREE_NN_EPS,
+    BallQuery,
+    ThreeNN,
+    ball_query,
+    ball_query_naive,
+    group_points,
+    group_points_naive,
+    three_interpolate,
+    three_interpolate_naive,
+    three_nn,
+    three_nn_naive,
+)
+
+__all__ += [
+    "BallQuery",
+    "ThreeNN",
+    "BALL_CHUNK_ELEMENTS",
+    "THREE_NN_EPS",
+    "ball_query",
+    "ball_query_naive",
+    "group_points",
+    "group_points_naive",
+    "three_nn",
+    "three_nn_naive",
+    "three_interpolate",
+    "three_interpolate_naive",
+]
