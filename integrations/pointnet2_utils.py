@@ -1,0 +1,203 @@
+"""Pure-torch stand-ins for PVN3D's CUDA-only ``lib.pointnet2_utils.pointnet2_utils``.
+
+PVN3D (He et al., CVPR 2020) builds its PointNet++ branch on ``pointnet2_utils``, whose
+operations are CUDA kernels that must be compiled (and have no CPU path: "CPU not supported").
+This module offers the same names, call signatures and tensor layouts (channels-first features,
+int32 indices) on any device, as thin wrappers over :mod:`prgcn_modules.ops`. A host swaps the
+import and changes nothing else::
+
+    from prgcn_modules.integrations import pointnet2_utils   # instead of lib.pointnet2_utils
+
+Semantics, as the CUDA kernels define them (each checked against a loop that follows the
+kernel in tests/unit/integrations/test_pointnet2_utils.py):
+
+- :func:`furthest_point_sample`: the first index is 0; each next one is the point with the
+  largest squared distance to the selected set. Points with ``x² + y² + z² <= 1e-3`` (within
+  3.2 cm of the origin) are never selected after the first, as the kernel skips them. Ties:
+  the lowest index (the kernel's thread reduction may pick another tied index). Asking for
+  more samples than points outside that sphere raises (the kernel repeats indices instead).
+- :func:`gather_operation`: ``out[b, c, s] = features[b, c, idx[b, s]]``.
+- :func:`ball_query`: the first ``nsample`` points in index order with squared distance
+  strictly below ``radius²``, the row padded with the first one; an empty ball gives zeros.
+- :func:`grouping_operation`: ``out[b, c, p, j] = features[b, c, idx[b, p, j]]``.
+- :func:`three_nn`: the **Euclidean** distances (the kernel computes squared distances and the
+  wrapper takes their square root) and int32 indices of the 3 nearest known points, ascending.
+- :func:`three_interpolate`: ``out[b, c, n] = Σ_j weight[b, n, j] · features[b, c, idx[b, n, j]]``.
+
+Gradients follow the originals: ``gather_operation``, ``grouping_operation`` and
+``three_interpolate`` are differentiable with respect to ``features`` only (the originals'
+backward returns None for ``weight``); ``furthest_point_sample``, ``ball_query`` and
+``three_nn`` return no gradient. :class:`QueryAndGroup` and :class:`GroupAll` (pure torch in
+the original too) are included so that PVN3D's ``pointnet2_modules.py`` runs unchanged.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .._validation import check_positive_int, check_tensor, format_shape
+from ..errors import InputError, ShapeError
+from ..ops import (
+    ball_query as _ball_query,
+)
+from ..ops import (
+    farthest_point_sample,
+    gather_points,
+    group_points,
+    knn_gather,
+    knn_points,
+)
+from ..ops import (
+    three_interpolate as _three_interpolate,
+)
+
+__all__ = [
+    "FPS_SKIP_NORM2",
+    "furthest_point_sample",
+    "gather_operation",
+    "ball_query",
+    "grouping_operation",
+    "three_nn",
+    "three_interpolate",
+    "QueryAndGroup",
+    "GroupAll",
+]
+
+#: The FPS kernel never selects a point whose squared norm is at most this (after the first).
+FPS_SKIP_NORM2 = 1e-3
+
+
+def _channels_first(features: object, name: str = "features") -> torch.Tensor:
+    features = check_tensor(features, name)
+    if features.ndim != 3:
+        raise ShapeError(
+            f"{name} must have shape (B, C, N) (channels-first, as pointnet2_utils); got "
+            f"{format_shape(features.shape)}"
+        )
+    return features
+
+
+def _xyz(value: object, name: str) -> torch.Tensor:
+    value = check_tensor(value, name)
+    if value.ndim != 3 or value.shape[-1] != 3:
+        hint = ""
+        if value.ndim == 3 and value.shape[1] == 3:
+            hint = ": looks channels-first; pointnet2_utils takes xyz as (B, N, 3)"
+        raise ShapeError(f"{name} must have shape (B, N, 3); got {format_shape(value.shape)}{hint}")
+    return value
+
+
+def furthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
+    """``(B, N, 3)`` float -> ``(B, npoint)`` int32 indices (PointNet++'s iterative FPS).
+
+    Exactly :func:`prgcn_modules.ops.farthest_point_sample` started at index 0 over the point
+    0 and the points outside the ``FPS_SKIP_NORM2`` sphere (the kernel's skip), in index order.
+    """
+    xyz = _xyz(xyz, "xyz")
+    npoint = check_positive_int(npoint, "npoint")
+    batch, count, _ = xyz.shape
+    if count == 0:
+        raise InputError("xyz must hold at least one point; got N = 0")
+    with torch.no_grad():
+        usable = (xyz.detach() ** 2).sum(-1) > FPS_SKIP_NORM2  # (B, N)
+        usable[:, 0] = True  # the kernel always starts at 0
+        lengths = usable.sum(-1)  # (B,)
+        smallest = int(lengths.min()) if batch else count
+        if npoint > smallest:
+            raise InputError(
+                f"npoint={npoint} is larger than the points the FPS kernel can select: "
+                f"{smallest} point(s) of a cloud lie outside the {FPS_SKIP_NORM2} m² sphere "
+                "around the origin that it skips (plus point 0)"
+            )
+        # Usable points first, in index order (a stable sort keeps it), point 0 first of all.
+        order = torch.sort((~usable).to(torch.int8), dim=-1, stable=True).indices  # (B, N)
+        packed = gather_points(xyz.detach(), order)
+        picked = farthest_point_sample(
+            packed, npoint, lengths=lengths if bool((lengths < count).any()) else None
+        )
+        return order.gather(1, picked).to(torch.int32)
+
+
+def gather_operation(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``features (B, C, N)``, ``idx (B, npoint)`` int -> ``(B, C, npoint)``."""
+    features = _channels_first(features)
+    gathered = gather_points(features.transpose(1, 2), check_tensor(idx, "idx").long())
+    return gathered.transpose(1, 2).contiguous()
+
+
+def ball_query(
+    radius: float, nsample: int, xyz: torch.Tensor, new_xyz: torch.Tensor
+) -> torch.Tensor:
+    """``xyz (B, N, 3)``, ``new_xyz (B, npoint, 3)`` -> ``(B, npoint, nsample)`` int32."""
+    xyz, new_xyz = _xyz(xyz, "xyz"), _xyz(new_xyz, "new_xyz")
+    with torch.no_grad():
+        return _ball_query(new_xyz.detach(), xyz.detach(), radius, nsample).idx.to(torch.int32)
+
+
+def grouping_operation(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``features (B, C, N)``, ``idx (B, npoint, nsample)`` int -> ``(B, C, npoint, nsample)``."""
+    features = _channels_first(features)
+    grouped = knn_gather(features.transpose(1, 2), check_tensor(idx, "idx").long())
+    return grouped.permute(0, 3, 1, 2).contiguous()  # (B, C, npoint, nsample)
+
+
+def three_nn(unknown: torch.Tensor, known: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``unknown (B, n, 3)``, ``known (B, m, 3)`` -> ``(dist (B, n, 3), idx (B, n, 3) int32)``.
+
+    ``dist`` is the Euclidean distance (the original's ``sqrt(dist2)``), no gradient.
+    """
+    unknown, known = _xyz(unknown, "unknown"), _xyz(known, "known")
+    if known.shape[1] < 3:
+        raise InputError(f"known must hold at least 3 points; got m = {known.shape[1]}")
+    with torch.no_grad():
+        result = knn_points(unknown.detach(), known.detach(), 3)
+        return result.dists.sqrt(), result.idx.to(torch.int32)
+
+
+def three_interpolate(
+    features: torch.Tensor, idx: torch.Tensor, weight: torch.Tensor
+) -> torch.Tensor:
+    """``features (B, c, m)``, ``idx (B, n, 3)``, ``weight (B, n, 3)`` -> ``(B, c, n)``.
+
+    Differentiable with respect to ``features`` (``weight`` gets no gradient, as originally).
+    """
+    features = _channels_first(features)
+    weight = check_tensor(weight, "weight").detach().to(features.dtype)
+    out = _three_interpolate(features.transpose(1, 2), check_tensor(idx, "idx").long(), weight)
+    return out.transpose(1, 2).contiguous()
+
+
+class QueryAndGroup(nn.Module):
+    """Ball query then grouping: ``forward(xyz (B, N, 3), new_xyz (B, npoint, 3),
+    features (B, C, N) | None) -> (B, 3 + C, npoint, nsample)``, relative xyz first."""
+
+    def __init__(self, radius: float, nsample: int, use_xyz: bool = True) -> None:
+        super().__init__()
+        self.radius, self.nsample, self.use_xyz = radius, nsample, use_xyz
+
+    def forward(self, xyz, new_xyz, features=None):
+        idx = _ball_query(new_xyz.detach(), xyz.detach(), self.radius, self.nsample).idx
+        if features is None and not self.use_xyz:
+            raise InputError("QueryAndGroup with use_xyz=False needs features")
+        per_point = None if features is None else _channels_first(features).transpose(1, 2)
+        grouped = group_points(
+            xyz, idx, centres=new_xyz, features=per_point, use_xyz=self.use_xyz
+        )  # (B, npoint, nsample, 3 + C)
+        return grouped.permute(0, 3, 1, 2).contiguous()
+
+
+class GroupAll(nn.Module):
+    """One group of every point: ``forward(xyz, new_xyz (ignored), features) ->
+    (B, 3 + C, 1, N)`` with absolute xyz first."""
+
+    def __init__(self, use_xyz: bool = True) -> None:
+        super().__init__()
+        self.use_xyz = use_xyz
+
+    def forward(self, xyz, new_xyz=None, features=None):
+        grouped_xyz = _xyz(xyz, "xyz").transpose(1, 2).unsqueeze(2)  # (B, 3, 1, N)
+        if features is None:
+            return grouped_xyz
+        grouped = _channels_first(features).unsqueeze(2)
+        return torch.cat([grouped_xyz, grouped], dim=1) if self.use_xyz else grouped
