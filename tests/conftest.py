@@ -34,3 +34,22 @@ def lmo_root() -> Path:
     if not (LMO_ROOT / "camera.json").is_file():
         pytest.fail(f"the shared LM-O data is missing at {LMO_ROOT}; see ../shared/data/README.md")
     return LMO_ROOT
+
+
+@pytest.fixture(scope="session")
+def tiny_scene_dataset(tmp_path_factory) -> Path:
+    """A tiny generated BOP dataset for scene-level (PVN3D-style) tests: 160x120 images,
+    1 train + 1 test scene of 2 frames, 3 objects each; generated once per session."""
+    from prgcn_modules.data.synth import generate_dataset
+
+    return generate_dataset(
+        tmp_path_factory.mktemp("scene-data") / "tiny",
+        num_scenes=2,
+        frames_per_scene=2,
+        seed=3,
+        width=160,
+        height=120,
+        objects_per_frame=3,
+        test_scenes=1,
+        progress=False,
+    )

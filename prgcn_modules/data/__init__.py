@@ -11,6 +11,8 @@
 - :mod:`prgcn_modules.data.meshes`: :func:`make_builtin_models` (procedural objects).
 - :mod:`prgcn_modules.data.synth`: :func:`generate_dataset` (``prgcn synth``).
 - :mod:`prgcn_modules.data.completion`: :func:`complete_dataset` (``prgcn render-depth``).
+- :mod:`prgcn_modules.data.scene`: :class:`SceneSample`, :func:`make_scene_sample`,
+  :func:`collate_scenes`, :class:`SceneSampleDataset`, :func:`object_keypoints` (PVN3D-style).
 
 Names are imported on first use, so ``import prgcn_modules.data.bop`` stays light (no torch,
 no renderer).
@@ -49,6 +51,14 @@ _EXPORTS = {
     "make_builtin_models": "meshes",
     "generate_dataset": "synth",
     "complete_dataset": "completion",
+    "ObjectKeypoints": "scene",
+    "SceneSample": "scene",
+    "SceneSampleDataset": "scene",
+    "collate_scenes": "scene",
+    "compute_keypoints": "scene",
+    "make_scene_sample": "scene",
+    "object_keypoints": "scene",
+    "scene_points": "scene",
 }
 
 __all__ = sorted(_EXPORTS)
