@@ -1,0 +1,360 @@
+"""The PVN3D-style host: shapes and a training step (plain and + MMF-GCN, B = 1 and B > 1),
+batch independence, losses by hand, voting that recovers known poses, the segmenter, attach's
+errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from prgcn_modules.adapters.pvn3d import (
+    FUSION_CHANNELS,
+    MMFGCNFusion,
+    PVN3DLoss,
+    PVN3DNet,
+    PVN3DOutput,
+    PVN3DWithMMFGCN,
+    attach,
+    estimate_poses,
+    focal_loss,
+    keypoint_table,
+    labels_to_masks,
+    masked_offset_l1,
+    mean_shift,
+    segment_frame,
+    vote_pose,
+)
+
+from prgcn_modules.data.bop import BopDataset
+from prgcn_modules.data.scene import SceneSampleDataset, collate_scenes, object_keypoints
+from prgcn_modules.errors import HostIncompatibleError, InputError, ShapeError
+from prgcn_modules.nn import MMFGCN, TextureEncoder
+from prgcn_modules.ops import quaternion_to_matrix
+
+N = 128
+SMALL_MMFGCN = {"k": 8, "geometry_channels": (32, 32), "fc_channels": (64,)}
+
+
+def _host(num_objects=3, seed=0) -> PVN3DNet:
+    torch.manual_seed(seed)
+    texture = TextureEncoder(128, up_channels=(), pyramid_channels=16, psp_channels=32)
+    return PVN3DNet(num_objects, sa_npoints=(32, 16, 8, 4), texture=texture)
+
+
+def _inputs(batch: int, seed: int = 1, height=48, width=64):
+    generator = torch.Generator().manual_seed(seed)
+    rgb = torch.rand(batch, 3, height, width, generator=generator)
+    points = torch.rand(batch, N, 3, generator=generator) * 0.3 + torch.tensor([0.0, 0.0, 0.8])
+    choose = torch.randint(0, height * width, (batch, N), generator=generator)
+    colours = torch.rand(batch, N, 3, generator=generator)
+    return rgb, points, choose, colours
+
+
+def _targets(batch: int, seed: int = 2):
+    generator = torch.Generator().manual_seed(seed)
+    return {
+        "labels": torch.randint(0, 4, (batch, N), generator=generator),
+        "keypoint_offsets": torch.randn(batch, N, 8, 3, generator=generator) * 0.05,
+        "centre_offsets": torch.randn(batch, N, 3, generator=generator) * 0.05,
+    }
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Two threads on the 2 shared cores of the test machine cost these small ops up to 50x
+    (thread synchronisation under load); the results do not depend on it."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("batch", [1, 2])
+@pytest.mark.parametrize("variant", ["plain", "mmfgcn"])
+def test_shapes_and_a_training_step(batch, variant):
+    host = _host()
+    model = host if variant == "plain" else attach(host, mmfgcn=SMALL_MMFGCN)
+    model.train()
+    out = model(*_inputs(batch))
+    assert isinstance(out, PVN3DOutput)
+    assert out.keypoint_offsets.shape == (batch, N, 8, 3)
+    assert out.segmentation.shape == (batch, N, 4)
+    assert out.centre_offsets.shape == (batch, N, 3)
+    losses = PVN3DLoss()(out, _targets(batch))
+    assert torch.isfinite(losses.total)
+    torch.testing.assert_close(
+        losses.total, 2 * losses.segmentation + losses.keypoints + losses.centre
+    )
+    optimiser = torch.optim.SGD(model.parameters(), lr=1e-3)
+    optimiser.zero_grad()
+    losses.total.backward()
+    missing = [name for name, p in model.named_parameters() if p.grad is None]
+    assert missing == []
+    before = [p.detach().clone() for p in model.parameters()]
+    optimiser.step()
+    assert any(not torch.equal(a, p) for a, p in zip(before, model.parameters(), strict=True))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["plain", "mmfgcn"])
+def test_batch_elements_are_independent_in_eval_mode(variant):
+    host = _host()
+    model = host if variant == "plain" else attach(host, mmfgcn=SMALL_MMFGCN)
+    model.eval()
+    rgb, points, choose, colours = _inputs(2)
+    with torch.no_grad():
+        both = model(rgb, points, choose, colours)
+        alone = model(rgb[1:], points[1:], choose[1:], colours[1:])
+        shuffled = model(rgb[[1, 0]], points[[1, 0]], choose[[1, 0]], colours[[1, 0]])
+    for a, b, c in zip(both, alone, shuffled, strict=True):
+        torch.testing.assert_close(a[1:], b, atol=2e-5, rtol=1e-4)
+        torch.testing.assert_close(a[1:], c[:1], atol=2e-5, rtol=1e-4)
+
+
+def test_fusion_is_1792_and_pvn3d_choose_layout_accepted():
+    host = _host()
+    host.eval()
+    rgb, points, choose, colours = _inputs(1)
+    rgb_emb = host.texture.forward_at(rgb, choose)
+    cld_emb = host.pointnet2(points, colours)
+    fused = host.fusion(rgb_emb, cld_emb, points)
+    assert fused.shape == (1, N, FUSION_CHANNELS)
+    torch.testing.assert_close(fused[0, :, :128], rgb_emb[0])  # feat_1 = [rgb, cld] first
+    torch.testing.assert_close(fused[0, :, 128:256], cld_emb[0])
+    assert torch.allclose(fused[0, :, -1024:], fused[0, :1, -1024:])  # the pooled global code
+    with torch.no_grad():
+        ours = host(rgb, points, choose, colours)
+        theirs = host(rgb, points, choose[:, None, :], colours)  # PVN3D's (B, 1, N)
+    torch.testing.assert_close(ours.segmentation, theirs.segmentation)
+
+
+def test_input_errors():
+    host = _host()
+    rgb, points, choose, colours = _inputs(1)
+    with pytest.raises(InputError, match="points must hold at least 32 points"):
+        host(rgb, points[:, :20], choose[:, :20], colours[:, :20])
+    with pytest.raises(ShapeError, match=r"point_features must have shape \(1, 128, 3\)"):
+        host(rgb, points, choose, colours[..., :2])
+    with pytest.raises(ShapeError, match=r"choose must have shape \(1, 128\)"):
+        host(rgb, points, choose[:, :10], colours)
+
+
+# ----------------------------------------------------------------------------- losses
+
+
+def test_focal_loss_by_hand():
+    logits = torch.tensor([[[2.0, 0.0], [0.0, 1.0]]])
+    labels = torch.tensor([[0, 0]])
+    p = torch.softmax(logits, -1)[0, :, 0]
+    expected = (-((1 - p) ** 2) * p.log()).mean()
+    torch.testing.assert_close(focal_loss(logits, labels), expected)
+    ce = torch.nn.functional.cross_entropy(logits[0], labels[0])
+    torch.testing.assert_close(focal_loss(logits, labels, gamma=0.0), ce)
+
+
+def test_masked_offset_l1_by_hand():
+    predicted = torch.zeros(1, 3, 2, 3)
+    target = torch.zeros(1, 3, 2, 3)
+    target[0, 0, 0] = torch.tensor([1.0, -2.0, 0.5])  # an object point: |.| = 3.5
+    target[0, 2] = 100.0  # a background point: ignored
+    labels = torch.tensor([[1, 2, 0]])
+    # keypoint 0: 3.5 / (2 + 1e-3); keypoint 1: 0; mean over the two keypoints
+    expected = torch.tensor((3.5 / 2.001 + 0.0) / 2)
+    torch.testing.assert_close(masked_offset_l1(predicted, target, labels), expected)
+    centre = masked_offset_l1(predicted[:, :, 0], target[:, :, 0], labels)
+    torch.testing.assert_close(centre, torch.tensor(3.5 / 2.001))
+
+
+# ----------------------------------------------------------------------------- voting
+
+
+def _synthetic_object(generator, votes=400, outliers=0.0, noise=0.0):
+    q = torch.randn(4, generator=generator, dtype=torch.float64)
+    R = quaternion_to_matrix((q / q.norm())[None])[0]
+    t = torch.tensor([0.05, -0.1, 0.9], dtype=torch.float64)
+    model_kp = (torch.rand(8, 3, generator=generator, dtype=torch.float64) - 0.5) * 0.15
+    model_ctr = torch.tensor([0.01, 0.0, -0.02], dtype=torch.float64)
+    surface = (torch.rand(votes, 3, generator=generator, dtype=torch.float64) - 0.5) * 0.1
+    points = surface @ R.T + t
+    kp_offsets = (model_kp @ R.T + t)[None] - points[:, None]
+    ctr_offsets = (R @ model_ctr + t)[None] - points
+    kp_offsets = kp_offsets + noise * torch.randn(kp_offsets.shape, generator=generator).double()
+    ctr_offsets = ctr_offsets + noise * torch.randn(ctr_offsets.shape, generator=generator).double()
+    bad = int(outliers * votes)
+    kp_offsets[:bad] = (torch.rand(bad, 8, 3, generator=generator).double() - 0.5) * 0.6
+    ctr_offsets[:bad] = (torch.rand(bad, 3, generator=generator).double() - 0.5) * 0.6
+    return points, kp_offsets, ctr_offsets, model_kp, model_ctr, R, t
+
+
+def _angle_deg(Ra, Rb) -> float:
+    cos = ((Ra.T @ Rb).trace() - 1) / 2
+    return math.degrees(float(torch.arccos(cos.clamp(-1, 1))))
+
+
+def test_voting_recovers_a_known_pose_from_noiseless_votes():
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        points, kp, ctr, model_kp, model_ctr, R, t = _synthetic_object(generator)
+        R_hat, t_hat, voted = vote_pose(points, kp, ctr, model_kp, model_ctr)
+        torch.testing.assert_close(R_hat, R, atol=1e-5, rtol=0)
+        torch.testing.assert_close(t_hat, t, atol=1e-5, rtol=0)
+        assert torch.linalg.det(R_hat) > 0
+
+
+def test_voting_with_outliers_stays_within_the_bound():
+    """30% of the points vote anywhere in a 60 cm cube, the rest with 2 mm noise: the pose
+    stays within 2 mm and 1 degree (measured: under 0.1 mm and 0.1 degree)."""
+    generator = torch.Generator().manual_seed(1)
+    for _ in range(3):
+        points, kp, ctr, model_kp, model_ctr, R, t = _synthetic_object(
+            generator, outliers=0.3, noise=0.002
+        )
+        R_hat, t_hat, _ = vote_pose(points, kp, ctr, model_kp, model_ctr)
+        assert float((t_hat - t).norm()) < 0.002
+        assert _angle_deg(R_hat, R) < 1.0
+
+
+def test_mean_shift_finds_the_larger_cluster_and_chunks_agree():
+    generator = torch.Generator().manual_seed(2)
+    big = torch.tensor([0.3, 0.0, 1.0]) + 0.005 * torch.randn(60, 3, generator=generator)
+    small = torch.tensor([-0.3, 0.1, 1.0]) + 0.005 * torch.randn(25, 3, generator=generator)
+    votes = torch.cat([small, big]).double()
+    mode, inliers = mean_shift(votes)
+    assert float((mode - votes[25:].mean(0)).norm()) < 1e-3
+    assert inliers[25:].all() and not inliers[:25].any()
+    chunked, _ = mean_shift(votes, chunk=7)
+    torch.testing.assert_close(chunked, mode)
+    strided, _ = mean_shift(votes, max_seeds=10)
+    assert float((strided - mode).norm()) < 1e-3
+    with pytest.raises(InputError, match="at least one vote"):
+        mean_shift(torch.zeros(0, 3))
+
+
+# ----------------------------------------------------------------------------- scene data
+
+
+@pytest.fixture(scope="module")
+def scene(tiny_scene_dataset, tmp_path_factory):
+    import shutil
+
+    root = tmp_path_factory.mktemp("pvn3d-scene") / "tiny"
+    shutil.copytree(tiny_scene_dataset, root)
+    bop = BopDataset(root, "train")
+    keypoints = object_keypoints(bop)
+    return bop, keypoints
+
+
+def test_estimate_poses_from_perfect_outputs_recovers_the_ground_truth(scene):
+    bop, keypoints = scene
+    dataset = SceneSampleDataset(bop, n_scene=2048, keypoints=keypoints)
+    batch = collate_scenes([dataset[0], dataset[1]])
+    O = len(bop.obj_ids)
+    segmentation = torch.nn.functional.one_hot(batch["labels"], O + 1).float()
+    output = PVN3DOutput(batch["keypoint_offsets"], segmentation, batch["centre_offsets"])
+    model_kp, model_ctr = keypoint_table(keypoints, bop.obj_ids)
+    poses = estimate_poses(output, batch["points"], model_kp, model_ctr, min_points=5)
+    checked = 0
+    for b in range(2):
+        for i in range(int(batch["num_instances"][b])):
+            cls = int(batch["obj_index"][b, i])
+            if int((batch["labels"][b] == cls + 1).sum()) < 5:
+                assert not poses.found[b, cls]
+                continue
+            assert poses.found[b, cls]
+            torch.testing.assert_close(
+                poses.rotation[b, cls], batch["rotation"][b, i], atol=1e-4, rtol=0
+            )
+            torch.testing.assert_close(
+                poses.translation[b, cls], batch["translation"][b, i], atol=1e-5, rtol=0
+            )
+            checked += 1
+    assert checked >= 3
+    absent = [c for c in range(O) if c not in batch["obj_index"][0].tolist()]
+    assert not poses.found[0, absent].any()
+
+
+def test_segmenter_masks_from_perfect_labels_reproduce_the_gt_masks(scene):
+    bop, keypoints = scene
+    frame = bop.frames[0]
+    depth = bop.load_depth(frame)
+    valid = depth > 0
+    dataset = SceneSampleDataset(bop, n_scene=int(valid.sum()), keypoints=keypoints)
+    sample = dataset[0]
+    masks = labels_to_masks(
+        torch.from_numpy(sample.labels), torch.from_numpy(sample.choose), depth.shape,
+        num_objects=len(bop.obj_ids),
+    )  # fmt: skip
+    assert masks.shape == (len(bop.obj_ids), *depth.shape) and masks.dtype == torch.bool
+    gt = bop.load_masks(frame)
+    for inst, mask in zip(frame.instances, gt, strict=True):
+        expected = torch.from_numpy(mask & valid)
+        assert torch.equal(masks[bop.obj_index(inst.obj_id)], expected)
+    present = {bop.obj_index(i.obj_id) for i in frame.instances}
+    assert all(not masks[c].any() for c in range(len(bop.obj_ids)) if c not in present)
+    # a subsample with nearest fill comes close to the full masks
+    sparse = SceneSampleDataset(bop, n_scene=4000, keypoints=keypoints)[0]
+    filled = labels_to_masks(
+        torch.from_numpy(sparse.labels), torch.from_numpy(sparse.choose), depth.shape,
+        num_objects=len(bop.obj_ids), valid=torch.from_numpy(valid), fill="nearest",
+    )  # fmt: skip
+    for inst, mask in zip(frame.instances, gt, strict=True):
+        expected = torch.from_numpy(mask & valid)
+        got = filled[bop.obj_index(inst.obj_id)]
+        iou = (got & expected).sum() / (got | expected).sum()
+        assert iou > 0.7
+    with pytest.raises(InputError, match='fill="nearest" needs valid='):
+        labels_to_masks(torch.zeros(3), torch.zeros(3), (4, 4), num_objects=1, fill="nearest")
+
+
+def test_segment_frame_gives_one_class_per_pixel(scene):
+    bop, _ = scene
+    frame = bop.frames[0]
+    host = _host(num_objects=len(bop.obj_ids))
+    masks = segment_frame(
+        host, bop.load_rgb(frame), bop.load_depth(frame), frame.K, n_scene=256
+    )
+    assert masks.shape == (len(bop.obj_ids), 120, 160) and masks.dtype == torch.bool
+    assert masks.sum(0).le(1).all()
+    assert not masks[:, torch.from_numpy(bop.load_depth(frame) == 0)].any()
+    assert host.training  # the mode is restored
+
+
+# ----------------------------------------------------------------------------- attach
+
+
+def test_attach_builds_mmfgcn_in_the_fusion_slot():
+    host = _host()
+    wrapped = attach(host, mmfgcn=True)
+    assert isinstance(wrapped, PVN3DWithMMFGCN) and isinstance(wrapped.fusion, MMFGCNFusion)
+    assert wrapped.fusion.mmfgcn.rgb_channels == 256 and not wrapped.fusion.mmfgcn.use_refined
+    assert wrapped.pointnet2 is host.pointnet2 and wrapped.seg_head is host.seg_head
+    assert not any(p is q for p in wrapped.parameters() for q in host.fusion.parameters())
+    ids = {id(p) for p in wrapped.adapter_parameters}
+    assert ids == {id(p) for p in wrapped.fusion.parameters()}
+    given = MMFGCN(256, use_refined=False, fc_channels=(FUSION_CHANNELS,), k=8)
+    assert isinstance(attach(host, mmfgcn=given).fusion.project, torch.nn.Identity)
+
+
+def test_attach_errors_say_why():
+    host = _host()
+    with pytest.raises(HostIncompatibleError, match="PVN3D never crops an object"):
+        attach(host, prn=object())
+    with pytest.raises(HostIncompatibleError, match="use_refined=True"):
+        attach(host, mmfgcn=MMFGCN(256, k=8, num_refined_samples=16))
+    with pytest.raises(HostIncompatibleError, match=r"rgb_channels must be 256.*got 32"):
+        attach(host, mmfgcn=MMFGCN(32, use_refined=False))
+    partial = torch.nn.Module()
+    partial.texture = host.texture  # a host that stops after its RGB branch
+    with pytest.raises(HostIncompatibleError, match="host has no attribute 'pointnet2'"):
+        attach(partial, mmfgcn=True)
+    with pytest.raises(InputError, match="attach needs mmfgcn="):
+        attach(host)
+
+
+def test_cpu_host_uses_the_cpu_levels():
+    host = PVN3DNet.cpu(2, texture=TextureEncoder(128, up_channels=(), psp_channels=32))
+    assert host.pointnet2.npoints == (512, 256, 128, 32)
+    assert np.array(host.pointnet2.npoints).tolist() == [m.npoint for m in host.pointnet2.sa]
