@@ -97,6 +97,22 @@ def main() -> None:
     forward = _time_interleaved(
         {"plain": lambda: host(*inputs), "mmfgcn": lambda: wrapped(*inputs)}, repeats
     )
+    with torch.inference_mode():
+        rgb_emb = host.texture.forward_at(batch["rgb"], batch["choose"])
+        cld_emb = host.pointnet2(batch["points"], batch["colours"])
+        fused = host.fusion(rgb_emb, cld_emb, batch["points"]).transpose(1, 2).contiguous()
+    points = batch["points"]
+    parts = _time_interleaved(
+        {
+            "rgb": lambda: host.texture.forward_at(batch["rgb"], batch["choose"]),
+            "pointnet2": lambda: host.pointnet2(points, batch["colours"]),
+            "densefusion": lambda: host.fusion(rgb_emb, cld_emb, points),
+            "mmfgcn": lambda: wrapped.fusion(rgb_emb, cld_emb, points),
+            "heads": lambda: (host.seg_head(fused), host.keypoint_head(fused),
+                              host.centre_head(fused)),
+        },
+        repeats,
+    )
 
     generator = torch.Generator().manual_seed(0)
     O = num_objects
@@ -128,6 +144,14 @@ def main() -> None:
     print(
         f"| network forward | {plain[0]:.0f} ({plain[1]:.0f}) | {mmf[0]:.0f} ({mmf[1]:.0f}) | "
         f"{mmf[0] / plain[0]:.2f} |"
+    )
+    for label, key in (("RGB branch (TextureEncoder)", "rgb"), ("PointNet++", "pointnet2"),
+                       ("heads", "heads")):
+        print(f"| {label} | {parts[key][0]:.0f} ({parts[key][1]:.0f}) | same | - |")
+    dense, gcn = parts["densefusion"], parts["mmfgcn"]
+    print(
+        f"| fusion block | {dense[0]:.0f} ({dense[1]:.0f}) | {gcn[0]:.0f} ({gcn[1]:.0f}) | "
+        f"{gcn[0] / dense[0]:.1f} |"
     )
     print(f"| voting (MeanShift + rigid fit) | {voting[0]:.0f} ({voting[1]:.0f}) | same | - |")
     total_plain, total_mmf = plain[0] + voting[0], mmf[0] + voting[0]

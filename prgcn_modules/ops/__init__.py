@@ -6,6 +6,8 @@ Every op has a slow ``*_naive`` twin that the tests use as oracle.
 
 - kNN: :func:`knn_points`, :func:`knn_graph`, :func:`knn_gather`, :func:`gather_points`
 - sampling: :func:`farthest_point_sample`
+- PointNet++ neighbourhoods: :func:`ball_query`, :func:`group_points`, :func:`three_nn`,
+  :func:`three_interpolate`
 - Chamfer: :func:`chamfer_distance` (the paper's d_C)
 - geometry: :func:`quaternion_to_matrix`, :func:`matrix_to_quaternion`,
   :func:`transform_points`, :func:`backproject`, :func:`project_points`, :func:`rigid_fit`
