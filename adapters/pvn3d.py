@@ -566,8 +566,15 @@ def attach(
             )
     if mmfgcn is None or mmfgcn is False:
         raise InputError("attach needs mmfgcn= (an MMFGCN, True or a dict of its arguments)")
-    width = getattr(host.texture, "out_channels", None)
-    width = (width or host.rgb_channels) + host.pointnet2.out_channels
+    rgb_width = getattr(host.texture, "out_channels", None) or getattr(host, "rgb_channels", None)
+    geometry_width = getattr(host.pointnet2, "out_channels", None)
+    if not isinstance(rgb_width, int) or not isinstance(geometry_width, int):
+        raise HostIncompatibleError(
+            "host.texture.out_channels (or host.rgb_channels) and host.pointnet2.out_channels "
+            f"must be integers (the widths MMF-GCN receives); got {rgb_width!r} and "
+            f"{geometry_width!r}"
+        )
+    width = rgb_width + geometry_width
     if mmfgcn is True:
         mmfgcn = MMFGCN(width, use_refined=False)
     elif isinstance(mmfgcn, Mapping):
@@ -684,7 +691,6 @@ def mean_shift(
     scale = -0.5 / bandwidth**2
     tol = bandwidth * 1e-3
     for _ in range(max_iter):
-        moved = seeds.new_zeros(())
         new = torch.empty_like(seeds)
         for start in range(0, seeds.shape[0], chunk):
             part = seeds[start : start + chunk]
