@@ -227,3 +227,16 @@ def test_dataset_indexes_frames_and_counts_the_bad_ones(bop, tmp_path):
     assert "1 frames" in repr(dataset)
     with pytest.raises(IndexError, match="out of range"):
         dataset[5]
+
+
+def test_a_read_only_models_folder_only_warns(bop, monkeypatch):
+    import prgcn_modules.io as io_module
+
+    def refuse(path, text, **kwargs):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(io_module, "atomic_write_text", refuse)
+    with pytest.warns(UserWarning, match="could not cache the keypoints"):
+        result = object_keypoints(bop, num_keypoints=4)
+    assert all(kp.keypoints.shape == (4, 3) for kp in result.values())
+    assert not (bop.models_dir / "keypoints_fps4_n5000_seed0.json").exists()
