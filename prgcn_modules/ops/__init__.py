@@ -6,6 +6,8 @@ Every op has a slow ``*_naive`` twin that the tests use as oracle.
 
 - kNN: :func:`knn_points`, :func:`knn_graph`, :func:`knn_gather`, :func:`gather_points`
 - sampling: :func:`farthest_point_sample`
+- PointNet++ neighbourhoods: :func:`ball_query`, :func:`group_points`, :func:`three_nn`,
+  :func:`three_interpolate`
 - Chamfer: :func:`chamfer_distance` (the paper's d_C)
 - geometry: :func:`quaternion_to_matrix`, :func:`matrix_to_quaternion`,
   :func:`transform_points`, :func:`backproject`, :func:`project_points`, :func:`rigid_fit`
@@ -75,4 +77,34 @@ __all__ = [
     "project_points_naive",
     "rigid_fit",
     "rigid_fit_naive",
+]
+
+from .grouping import (  # noqa: E402 - appended: PointNet++ neighbourhoods (PVN3D host)
+    BALL_CHUNK_ELEMENTS,
+    THREE_NN_EPS,
+    BallQuery,
+    ThreeNN,
+    ball_query,
+    ball_query_naive,
+    group_points,
+    group_points_naive,
+    three_interpolate,
+    three_interpolate_naive,
+    three_nn,
+    three_nn_naive,
+)
+
+__all__ += [
+    "BallQuery",
+    "ThreeNN",
+    "BALL_CHUNK_ELEMENTS",
+    "THREE_NN_EPS",
+    "ball_query",
+    "ball_query_naive",
+    "group_points",
+    "group_points_naive",
+    "three_nn",
+    "three_nn_naive",
+    "three_interpolate",
+    "three_interpolate_naive",
 ]
