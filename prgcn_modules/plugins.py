@@ -120,11 +120,10 @@ class BuiltinPlugin:
 
     @hookimpl
     def prgcn_register_adapters(self, registry):
-        # ---- ADAPTERS: the one place the built-in adapters are registered. ----------------
-        # The lead adds `densefusion` / `pvn3d` (prgcn_modules.adapters) here after merging,
-        # e.g. registry.register_module("densefusion", module=DenseFusionAdapter).
-        # -----------------------------------------------------------------------------------
-        return None
+        # The built-in adapters: each name builds the wrapped host (``attach(host, ...)``).
+        from .adapters import pvn3d
+
+        registry.register_module("pvn3d", module=pvn3d.attach)
 
     @hookimpl
     def prgcn_register_datasets(self, registry):

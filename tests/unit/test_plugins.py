@@ -40,7 +40,7 @@ BUILTIN_NAMES = {
         "texture_encoder",
     ],
     "models": ["dgcnn-baseline", "prgcn"],
-    "adapters": [],
+    "adapters": ["pvn3d"],
     "datasets": ["bop", "synthetic"],
 }
 
@@ -295,7 +295,8 @@ def test_prgcn_plugins_lists_plugins_and_names(capsys):
     out = capsys.readouterr().out
     assert out.startswith("plugins (entry-point group 'prgcn_modules', autoload on):\n")
     assert "  builtin  prgcn-modules" in out and "\n  runtime  run time  " in out
-    assert f"\nadapters (1):\n  toy_adapter  runtime  {ToyAdapter.__module__}.ToyAdapter\n" in out
+    assert "\nadapters (2):\n" in out
+    assert f"\n  toy_adapter  runtime  {ToyAdapter.__module__}.ToyAdapter\n" in out
     assert "\nmodels (2):\n  dgcnn-baseline  builtin  prgcn_modules.engine.build" in out
     for kind in KINDS:
         for name in BUILTIN_NAMES[kind]:
