@@ -1,62 +1,49 @@
-"""docs/engine.md: the tutorial's shell, yaml and python blocks run as written, in order."""
+"""docs/engine.md: the tutorial's shell, yaml and python blocks run as written, in order.
+
+The page runs through the docs runner (tests/docs/conftest.py, once per session, in a fresh
+folder); these tests check the files the run left there.
+"""
 
 from __future__ import annotations
 
 import json
-import re
-import shlex
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-DOC = ROOT / "docs" / "engine.md"
-ENTRY = Path(sys.executable).with_name("prgcn")  # the installed console script
-BLOCK = re.compile(r"```(shell|yaml|python)\n(.*?)```", re.S)
+PAGE = "engine.md"
 
 
-def tutorial_blocks() -> list[tuple[str, str]]:
-    text = DOC.read_text(encoding="utf-8")
-    tutorial = text.split("\n## Tutorial\n", 1)[1]
-    return BLOCK.findall(tutorial)
+def tutorial_blocks(docs_runner):
+    text = (docs_runner.DOCS / PAGE).read_text(encoding="utf-8")
+    tutorial = text.split("\n## Tutorial\n", 1)
+    blocks = docs_runner.parse_blocks(text)
+    return blocks, text.count("\n", 0, len(tutorial[0])) + 1
 
 
-def test_the_tutorial_has_every_kind_of_block():
-    kinds = [kind for kind, _ in tutorial_blocks()]
-    assert kinds.count("shell") >= 3 and "yaml" in kinds and "python" in kinds
+def test_the_tutorial_has_every_kind_of_block(docs_runner):
+    blocks, tutorial_line = tutorial_blocks(docs_runner)
+    assert docs_runner.is_runnable(docs_runner.DOCS / PAGE)
+    run = [block for block in blocks if block.kind in ("shell", "file", "python")]
+    assert run and all(block.line > tutorial_line for block in run), "only the tutorial runs"
+    kinds = [block.kind for block in run]
+    yaml = [b for b in blocks if b.info.split()[:1] == ["yaml"] and b.line > tutorial_line]
+    assert yaml and all(b.kind == "file" for b in yaml), "a yaml block names its file"
+    assert kinds.count("shell") >= 3 and "file" in kinds and "python" in kinds
+    # every command of every shell block is prgcn
+    for block in run:
+        if block.kind == "shell":
+            assert all(line.startswith("prgcn ") for line in block.body.strip().splitlines())
 
 
-def test_every_command_is_documented():
-    text = DOC.read_text(encoding="utf-8")
+def test_every_command_is_documented(docs_runner):
+    text = (docs_runner.DOCS / PAGE).read_text(encoding="utf-8")
     for command in ("demo", "train", "eval", "infer", "bench"):
         assert f"## `prgcn {command}`" in text
 
 
 @pytest.mark.slow
-def test_tutorial_runs(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    for kind, body in tutorial_blocks():
-        if kind == "yaml":
-            first, _, rest = body.partition("\n")
-            name = first.removeprefix("# file:").strip()
-            assert first.startswith("# file:") and name, "a yaml block names its file"
-            (tmp_path / name).write_text(body)
-        elif kind == "shell":
-            for line in body.strip().splitlines():
-                words = shlex.split(line)
-                assert words[0] == "prgcn", line
-                done = subprocess.run(
-                    [str(ENTRY), *words[1:]],
-                    cwd=tmp_path,
-                    capture_output=True,
-                    text=True,
-                    timeout=300,
-                )
-                assert done.returncode == 0, (line, done.stdout[-2000:], done.stderr[-3000:])
-        else:
-            exec(compile(body, str(DOC), "exec"), {"__name__": "tutorial"})
+def test_tutorial_runs(doc_run):
+    tmp_path = doc_run(PAGE).workdir
     run = tmp_path / "runs" / "tiny"
     events = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [e["event"] for e in events].count("resume") == 1

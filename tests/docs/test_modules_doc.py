@@ -1,41 +1,29 @@
-"""docs/modules.md: the tutorial's python blocks run as written, in order, in one namespace."""
+"""docs/modules.md: the tutorial's python blocks run as written, in order, in one namespace.
+
+The page runs through the docs runner (tests/docs/conftest.py, once per session); these tests
+check what it printed and what it left in its namespace.
+"""
 
 from __future__ import annotations
 
-import contextlib
-import io
-import re
-from pathlib import Path
-
 import torch
 
-DOC = Path(__file__).resolve().parents[2] / "docs" / "modules.md"
-BLOCK = re.compile(r"```python\n(.*?)```", re.S)
+PAGE = "modules.md"
 
 
-def python_blocks() -> list[str]:
-    return BLOCK.findall(DOC.read_text(encoding="utf-8"))
-
-
-def test_the_tutorial_covers_the_three_modules():
-    text = DOC.read_text(encoding="utf-8")
+def test_the_tutorial_covers_the_three_modules(docs_runner):
+    page = docs_runner.DOCS / PAGE
+    text = page.read_text(encoding="utf-8")
     for name in ("pm.PRN(", "pm.MMFGCN(", "pm.PRGCN("):
         assert name in text
-    assert len(python_blocks()) >= 10
+    assert docs_runner.is_runnable(page)
+    kinds = [block.kind for block in docs_runner.parse_blocks(text)]
+    assert kinds.count("python") >= 10
 
 
-def test_tutorial_blocks_run_in_order():
-    namespace: dict[str, object] = {"__name__": "modules_tutorial"}
-    printed = io.StringIO()
-    state = torch.random.get_rng_state()
-    try:
-        for number, block in enumerate(python_blocks(), start=1):
-            code = compile(block, f"{DOC.name} block {number}", "exec")
-            with contextlib.redirect_stdout(printed):
-                exec(code, namespace)  # noqa: S102 - the documentation's own examples
-    finally:
-        torch.random.set_rng_state(state)
-    out = printed.getvalue()
+def test_tutorial_blocks_run_in_order(doc_run):
+    run = doc_run(PAGE)
+    namespace, out = run.namespace, run.output
     assert "torch.Size([2, 512, 3])" in out  # the refined cloud
     assert "DGCNN None" in out  # the Table 5 baseline's fusion, and no refined cloud without PRN
     losses = namespace["losses"]
