@@ -6,8 +6,6 @@ by :func:`test_page_runs` without touching this file.
 
 from __future__ import annotations
 
-import textwrap
-
 import pytest
 
 
