@@ -15,6 +15,7 @@ from ._lazy import lazy_exports
 from .errors import PrgcnError
 
 __version__ = "0.1.0"
+"""The library's version (PEP 440)."""
 
 # The torch-backed names are imported on first use (``from prgcn_modules import PRN``), so the
 # ``prgcn`` command line and spawned data workers start without importing torch.

@@ -263,6 +263,7 @@ SUBCOMMANDS: list[Subcommand] = [
     ),
     *(Subcommand(*command) for command in ENGINE_COMMANDS),
 ]
+"""Every ``prgcn`` subcommand, in ``prgcn --help`` order (docs/cli.md is generated from them)."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -105,7 +105,8 @@ def atomic_open(
         InputError: ``mode`` is not ``"w"`` or ``"wb"``.
         FileNotFoundError: the folder of ``path`` does not exist.
         IsADirectoryError: ``path`` is a folder.
-        Any exception raised inside the block, after the temporary file has been removed.
+        Exception: any exception raised inside the block, after the temporary file has been
+            removed.
     """
     if mode not in _MODES:
         raise InputError(f"mode must be one of {list(_MODES)}; got {mode!r}")
@@ -194,8 +195,8 @@ def sync_files(
     Raises:
         InputError: ``max_workers`` is not an integer >= 1.
         FileNotFoundError / OSError: a file is missing or its ``fsync`` failed; raised after
-        every file was tried, and then no folder is synced. A folder's failure is ignored
-        where the platform cannot sync folders, as in :func:`atomic_open`.
+            every file was tried, and then no folder is synced. A folder's failure is ignored
+            where the platform cannot sync folders, as in :func:`atomic_open`.
     """
     if isinstance(max_workers, bool) or not isinstance(max_workers, int) or max_workers < 1:
         raise InputError(f"max_workers must be an integer >= 1; got {max_workers!r}")

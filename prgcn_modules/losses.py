@@ -90,8 +90,11 @@ __all__ = [
 ]
 
 POSE_FORMS = ("densefusion", "paper")
+"""The values of :func:`pose_loss`'s ``form``: DenseFusion's released code, the printed equation."""
 MATCHINGS = ("hypothesis_to_target", "target_to_hypothesis")
+"""The values of :func:`pose_loss`'s ``matching``: the pairing direction for symmetric objects."""
 GENERATOR_FORMS = ("non_saturating", "minimax")
+"""The values of :func:`adversarial_losses`'s ``generator_form``."""
 _FORM_MATCHING = {"densefusion": "hypothesis_to_target", "paper": "target_to_hypothesis"}
 
 

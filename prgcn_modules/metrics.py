@@ -80,9 +80,12 @@ SYMMETRIC_OBJECTS: Mapping[str, frozenset[int]] = MappingProxyType(
         "ycbv_bop": frozenset({1, 13, 14, 16, 18, 19, 20, 21}),
     }
 )
+"""Symmetric objects by BOP object id, per benchmark (literature and BOP toolkit lists)."""
 
 ADD_S_DIRECTIONS = ("gt_to_est", "est_to_gt")
+"""The values of :func:`add_s`'s ``direction`` (module docstring, ADD-S)."""
 AUC_METHODS = ("voc", "exact")
+"""The values of :func:`adds_auc`'s ``method``: the YCB-Video VOC area or the exact one."""
 
 
 def get_symmetric_objects(preset: str) -> frozenset[int]:

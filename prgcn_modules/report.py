@@ -70,6 +70,7 @@ METRIC_FIELDS = (
     "add_or_adds_auc",
     "adds_below",
 )
+"""The metric fields of :class:`ReportRow`, in column order."""
 _JSON_FORMAT = "prgcn_modules.pose_report"
 _JSON_VERSION = 1
 
@@ -122,8 +123,8 @@ class ReportRow:
         name: the object name if known (``None`` for mean/all).
         symmetric: the object's flag (``None`` for mean/all).
         n: samples in the row (mean and all: every sample).
-        add_accuracy, adds_accuracy, add_or_adds_accuracy, adds_auc, add_or_adds_auc,
-            adds_below: see the module docstring.
+        add_accuracy, adds_accuracy, add_or_adds_accuracy: see the module docstring.
+        adds_auc, add_or_adds_auc, adds_below: see the module docstring.
     """
 
     label: str

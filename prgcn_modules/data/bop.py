@@ -420,8 +420,8 @@ def compute_gt_info(
 
     Raises:
         ShapeError / DTypeError: a mask or the depth has the wrong shape or dtype, or
-        ``bbox_obj`` is not 4 values. InputError: ``px_count_all`` is not an integer or is
-        smaller than ``|mask_full|``.
+            ``bbox_obj`` is not 4 values.
+        InputError: ``px_count_all`` is not an integer or is smaller than ``|mask_full|``.
     """
     mask_full = np.asarray(mask_full)
     mask_visib = np.asarray(mask_visib)

@@ -494,9 +494,10 @@ def generate_dataset(
         the dataset root as a :class:`pathlib.Path`.
 
     Raises:
-        InputError: a bad argument; ConfigError: ``out_dir`` was generated with other
-        settings; DatasetError: ``out_dir`` holds files that are not a generated dataset, or
-        ``models_dir`` is unusable.
+        InputError: a bad argument.
+        ConfigError: ``out_dir`` was generated with other settings.
+        DatasetError: ``out_dir`` holds files that are not a generated dataset, or
+            ``models_dir`` is unusable.
     """
     # the shared checks live with torch's; imported here, so worker processes never need torch
     from .._validation import check_positive_int

@@ -81,14 +81,15 @@ __all__ = [
 ]
 
 KNN_BACKENDS = ("auto", "kdtree", "brute")
-#: pykdtree is used (``backend="auto"``) for clouds of at most this many coordinates ...
+"""The values of :func:`knn_points`'s ``backend``."""
 KDTREE_MAX_DIM = 3
-#: ... and at least this many points (per batch element, padded size N).
+"""pykdtree is used (``backend="auto"``) for clouds of at most this many coordinates ..."""
 KDTREE_MIN_POINTS = 32
-#: Most distances the brute-force path holds at once (a (B, chunk, N) block).
+"""... and at least this many points (per batch element, padded size N)."""
 BRUTE_CHUNK_ELEMENTS = 1 << 22
-#: Spare candidates the brute-force search keeps beyond k before the exact re-ranking.
+"""Most distances the brute-force path holds at once (a (B, chunk, N) block)."""
 BRUTE_EXTRA_CANDIDATES = 8
+"""Spare candidates the brute-force search keeps beyond k before the exact re-ranking."""
 
 
 class KNN(NamedTuple):
