@@ -266,6 +266,7 @@ SUBCOMMANDS: list[Subcommand] = [
     *(Subcommand(*command) for command in ENGINE_COMMANDS),
     Subcommand(*PLUGINS_COMMAND),
 ]
+"""Every ``prgcn`` subcommand, in ``prgcn --help`` order (docs/cli.md is generated from them)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
