@@ -274,8 +274,42 @@ class ObjectModel:
 
     @cached_property
     def mesh(self) -> trimesh.Trimesh:
-        """The mesh in metres (loaded once, then cached)."""
-        return load_mesh(self.mesh_path)
+        """The mesh in metres (loaded once, then cached).
+
+        Raises:
+            DatasetError: the file is missing, unreadable or holds no triangles (naming it);
+                a vertex is not finite, a face names a vertex that does not exist, the
+                surface has no area, or the bounding box differs from the
+                ``models_info.json`` box by more than 2 % of the diameter (a mesh in another
+                unit, or another object's mesh).
+        """
+        mesh = load_mesh(self.mesh_path)
+        vertices = np.asarray(mesh.vertices, dtype=np.float64)
+        faces = np.asarray(mesh.faces)
+        where = f"mesh file {self.mesh_path}"
+        if not np.isfinite(vertices).all():
+            raise DatasetError(f"{where} has non-finite vertex coordinates")
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise DatasetError(
+                f"{where} has faces that name vertices outside [0, {len(vertices)})"
+            )
+        if not float(mesh.area) > 0:
+            raise DatasetError(f"{where} has no surface area (every face is degenerate)")
+        low, high = vertices.min(axis=0), vertices.max(axis=0)
+        deviation = max(
+            float(np.abs(low - self.min_corner).max()),
+            float(np.abs(high - low - self.extents).max()),
+        )
+        tolerance = _MESH_BOX_TOLERANCE * self.diameter + 0.5 / MM_PER_M
+        if deviation > tolerance:
+            raise DatasetError(
+                f"{where} does not fit models_info.json object {self.obj_id}: its bounding box "
+                f"(min {np.round(low * MM_PER_M, 3).tolist()} mm, size "
+                f"{np.round((high - low) * MM_PER_M, 3).tolist()} mm) differs from min_x/y/z, "
+                f"size_x/y/z by {deviation * MM_PER_M:.3g} mm (tolerance "
+                f"{tolerance * MM_PER_M:.3g} mm); is the mesh in millimetres?"
+            )
+        return mesh
 
 
 # ---------------------------------------------------------------------------------------------
@@ -303,22 +337,109 @@ def _get(entry: Any, key: str, path: Path, where: str) -> Any:
     return entry[key]
 
 
+ROTATION_TOLERANCE = 0.025
+"""Largest entry of ``|R Rᵀ − I|`` the reader accepts in a rotation (``scene_gt.json``
+``cam_R_m2c``, the rotation part of ``symmetries_discrete``); its determinant must be > 0.
+The real LM-O ground truth is orthonormal only to 0.0095 (object 5), so the tolerance is that
+plus a margin; beyond it the matrix is refused, not re-orthonormalised."""
+
+_MESH_BOX_TOLERANCE = 0.02
+"""A mesh's bounding box may differ from its ``models_info.json`` box by this fraction of the
+diameter (+ 0.5 mm): decimated ``models_eval`` meshes differ by < 1 %, a mesh in the wrong
+unit by a factor of 1000."""
+
+
+def _leaves(value: Any) -> list[Any] | None:
+    """The numbers of a (nested) JSON list, or None when a leaf is not a number."""
+    if isinstance(value, list | tuple):
+        out: list[Any] = []
+        for item in value:
+            leaves = _leaves(item)
+            if leaves is None:
+                return None
+            out.extend(leaves)
+        return out
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return [value]
+
+
 def _floats(value: Any, count: int, path: Path, where: str) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as error:
-        raise DatasetError(f"{path}: {where} must be {count} numbers; got {value!r}") from error
+    leaves = _leaves(value)
+    if leaves is None:
+        raise DatasetError(f"{path}: {where} must be {count} numbers; got {value!r:.80}")
+    array = np.asarray(leaves, dtype=np.float64)
     if array.size != count:
         raise DatasetError(f"{path}: {where} must have {count} numbers; got {array.size}")
     if not np.isfinite(array).all():
-        raise DatasetError(f"{path}: {where} contains non-finite numbers")
+        raise DatasetError(f"{path}: {where} contains non-finite numbers: {value!r:.80}")
     return array
 
 
-def _int(value: Any, path: Path, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | float) or int(value) != value:
-        raise DatasetError(f"{path}: {where} must be an integer; got {value!r}")
+def _number(
+    value: Any, path: Path, where: str, *, minimum: float | None = None, positive: bool = False
+) -> float:
+    """A finite JSON number (not a bool or a string), > 0 with ``positive``, >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise DatasetError(f"{path}: {where} must be a number; got {value!r:.80}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise DatasetError(f"{path}: {where} must be a finite number; got {value!r}")
+    if positive and not number > 0:
+        raise DatasetError(f"{path}: {where} must be > 0; got {value!r}")
+    if minimum is not None and number < minimum:
+        raise DatasetError(f"{path}: {where} must be >= {minimum}; got {value!r}")
+    return number
+
+
+def _int(value: Any, path: Path, where: str, *, minimum: int | None = None) -> int:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or int(value) != value
+    ):
+        raise DatasetError(f"{path}: {where} must be an integer; got {value!r:.80}")
+    if minimum is not None and value < minimum:
+        raise DatasetError(f"{path}: {where} must be an integer >= {minimum}; got {value!r}")
     return int(value)
+
+
+def _rotation(values: np.ndarray, path: Path, where: str) -> np.ndarray:
+    """(3, 3) from 9 numbers; refused unless orthonormal within :data:`ROTATION_TOLERANCE`."""
+    R = values.reshape(3, 3)
+    error = float(np.abs(R @ R.T - np.eye(3)).max())
+    det = float(np.linalg.det(R))
+    if error > ROTATION_TOLERANCE or det <= 0:
+        raise DatasetError(
+            f"{path}: {where} is not a rotation: max |R Rᵀ − I| = {error:.3g} (tolerance "
+            f"{ROTATION_TOLERANCE}), det = {det:.3g} (must be > 0)"
+        )
+    return R
+
+
+def _intrinsics(value: Any, path: Path, where: str) -> np.ndarray:
+    """K (3, 3) from 9 numbers: focal lengths > 0, last row (0, 0, 1), K[1, 0] = 0."""
+    K = _floats(value, 9, path, where).reshape(3, 3)
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise DatasetError(
+            f"{path}: {where} must have focal lengths fx = K[0][0] and fy = K[1][1] > 0; "
+            f"got fx = {K[0, 0]}, fy = {K[1, 1]}"
+        )
+    if K[1, 0] != 0 or not np.array_equal(K[2], [0.0, 0.0, 1.0]):
+        raise DatasetError(
+            f"{path}: {where} must be a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]; "
+            f"got {K.tolist()}"
+        )
+    return K
+
+
+def _list_of(entry: Mapping[str, Any], key: str, path: Path, where: str) -> list[Any]:
+    """``entry[key]`` when it is a list, ``[]`` when absent."""
+    value = entry.get(key, [])
+    if not isinstance(value, list):
+        raise DatasetError(f"{path}: {where} {key} must be a list; got {value!r:.80}")
+    return value
 
 
 def _im_key(key: str, path: Path) -> int:
@@ -560,19 +681,46 @@ def _parse_model(
     preset: DatasetPreset | None,
 ) -> ObjectModel:
     where = f"object {obj_id}"
-    diameter = float(_floats(_get(entry, "diameter", path, where), 1, path, where)[0])
-    mins = np.array([_get(entry, f"min_{a}", path, where) for a in "xyz"], dtype=np.float64)
-    sizes = np.array([_get(entry, f"size_{a}", path, where) for a in "xyz"], dtype=np.float64)
+    if not isinstance(entry, Mapping):
+        raise DatasetError(f"{path}: {where} must map to an object with diameter, min_x, ...")
+    diameter = _number(_get(entry, "diameter", path, where), path, f"{where} diameter", positive=True)
+    mins = np.array(
+        [_number(_get(entry, f"min_{a}", path, where), path, f"{where} min_{a}") for a in "xyz"]
+    )
+    sizes = np.array(
+        [
+            _number(_get(entry, f"size_{a}", path, where), path, f"{where} size_{a}", minimum=0)
+            for a in "xyz"
+        ]
+    )
+    # the farthest two points lie at least the box's longest side and at most its diagonal
+    # apart: a diameter outside that is in another unit or belongs to another object
+    longest, diagonal = float(sizes.max()), float(np.linalg.norm(sizes))
+    if not longest * (1 - 1e-3) - 1e-6 <= diameter <= diagonal * (1 + 1e-3) + 1e-6:
+        raise DatasetError(
+            f"{path}: {where} diameter {diameter} mm does not fit its box size_x/y/z "
+            f"{sizes.tolist()} mm (it must lie between the longest side {longest:.6g} and the "
+            f"diagonal {diagonal:.6g})"
+        )
     discrete = []
-    for index, matrix in enumerate(entry.get("symmetries_discrete", [])):
-        transform = _floats(matrix, 16, path, f"{where} symmetries_discrete[{index}]")
-        transform = transform.reshape(4, 4)
+    for index, matrix in enumerate(_list_of(entry, "symmetries_discrete", path, where)):
+        label = f"{where} symmetries_discrete[{index}]"
+        transform = _floats(matrix, 16, path, label).reshape(4, 4)
+        if not np.allclose(transform[3], [0.0, 0.0, 0.0, 1.0], rtol=0, atol=1e-6):
+            raise DatasetError(
+                f"{path}: {label} must be a 4x4 rigid transform with last row (0, 0, 0, 1); "
+                f"got {transform[3].tolist()}"
+            )
+        _rotation(transform[:3, :3].reshape(-1), path, f"{label} rotation part")
         transform[:3, 3] /= MM_PER_M
         discrete.append(transform)
     continuous = []
-    for index, sym in enumerate(entry.get("symmetries_continuous", [])):
+    for index, sym in enumerate(_list_of(entry, "symmetries_continuous", path, where)):
         label = f"{where} symmetries_continuous[{index}]"
         axis = _floats(_get(sym, "axis", path, label), 3, path, label + " axis")
+        norm = float(np.linalg.norm(axis))
+        if abs(norm - 1.0) > 1e-2:
+            raise DatasetError(f"{path}: {label} axis must be a unit vector; got norm {norm:.6g}")
         offset = _floats(_get(sym, "offset", path, label), 3, path, label + " offset")
         continuous.append({"axis": axis, "offset": offset / MM_PER_M})
     if symmetric_ids is None:
@@ -686,20 +834,20 @@ class BopDataset:
     @staticmethod
     def _read_camera(path: Path) -> CameraInfo:
         data = _read_json(path)
-        values = {}
-        for key in ("fx", "fy", "cx", "cy", "width", "height"):
-            values[key] = _get(data, key, path, "the camera")
-        K = np.array(
-            [[values["fx"], 0.0, values["cx"]], [0.0, values["fy"], values["cy"]], [0, 0, 1]],
-            dtype=np.float64,
+        if not isinstance(data, Mapping):
+            raise DatasetError(f"{path} must hold an object with fx, fy, cx, cy, width, height")
+        fx, fy = (
+            _number(_get(data, k, path, "the camera"), path, k, positive=True) for k in ("fx", "fy")
         )
-        depth_scale = float(data.get("depth_scale", 1.0))
-        return CameraInfo(
-            K,
-            _int(values["width"], path, "width"),
-            _int(values["height"], path, "height"),
-            depth_scale,
+        cx, cy = (_number(_get(data, k, path, "the camera"), path, k) for k in ("cx", "cy"))
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
+        width, height = (
+            _int(_get(data, k, path, "the camera"), path, k, minimum=1) for k in ("width", "height")
         )
+        depth_scale = 1.0
+        if "depth_scale" in data:
+            depth_scale = _number(data["depth_scale"], path, "depth_scale", positive=True)
+        return CameraInfo(K, width, height, depth_scale)
 
     def _read_models(self) -> dict[int, ObjectModel]:
         models, self._model_info_ids = _read_models(self.models_dir, self.preset)
@@ -729,11 +877,20 @@ class BopDataset:
             if key not in scene_camera:
                 raise DatasetError(f"{camera_path} has no entry for image {im_id}")
             cam = scene_camera[key]
+            if not isinstance(cam, Mapping):
+                raise DatasetError(
+                    f"{camera_path}: image {im_id} must map to an object with cam_K and "
+                    f"depth_scale; got {cam!r:.80}"
+                )
             if "cam_K" in cam:
-                K = _floats(cam["cam_K"], 9, camera_path, f"image {im_id} cam_K").reshape(3, 3)
+                K = _intrinsics(cam["cam_K"], camera_path, f"image {im_id} cam_K")
             else:
                 K = self.camera.K.copy()
-            depth_scale = float(cam.get("depth_scale", self.camera.depth_scale))
+            depth_scale = self.camera.depth_scale
+            if "depth_scale" in cam:
+                depth_scale = _number(
+                    cam["depth_scale"], camera_path, f"image {im_id} depth_scale", positive=True
+                )
             rgb_path = rgb_files.get(im_id)
             if rgb_path is None:
                 raise DatasetError(
@@ -754,7 +911,9 @@ class BopDataset:
             instances, infos = [], []
             for gt_index, annotation in enumerate(annotations):
                 where = f"image {im_id} instance {gt_index}"
-                obj_id = _int(_get(annotation, "obj_id", gt_path, where), gt_path, where)
+                obj_id = _int(
+                    _get(annotation, "obj_id", gt_path, where), gt_path, f"{where} obj_id"
+                )
                 if obj_id not in self.models:
                     if obj_id in self._model_info_ids:
                         continue  # an object the preset leaves out (Linemod's bowl, cup)
@@ -762,9 +921,25 @@ class BopDataset:
                         f"{gt_path}: {where} has obj_id {obj_id}, which has no model in "
                         f"{self.models_dir / 'models_info.json'}"
                     )
-                R = _floats(_get(annotation, "cam_R_m2c", gt_path, where), 9, gt_path, where)
-                t = _floats(_get(annotation, "cam_t_m2c", gt_path, where), 3, gt_path, where)
-                instances.append(GTInstance(obj_id, R.reshape(3, 3), t / MM_PER_M, gt_index))
+                R = _rotation(
+                    _floats(
+                        _get(annotation, "cam_R_m2c", gt_path, where),
+                        9,
+                        gt_path,
+                        f"{where} cam_R_m2c",
+                    ),
+                    gt_path,
+                    f"{where} cam_R_m2c",
+                )
+                t = _floats(
+                    _get(annotation, "cam_t_m2c", gt_path, where), 3, gt_path, f"{where} cam_t_m2c"
+                )
+                if not t[2] > 0:
+                    raise DatasetError(
+                        f"{gt_path}: {where} cam_t_m2c has z = {t[2]} mm; an annotated object "
+                        "lies in front of the camera (z > 0)"
+                    )
+                instances.append(GTInstance(obj_id, R, t / MM_PER_M, gt_index))
                 if infos_raw is not None:
                     infos.append(self._parse_info(infos_raw[gt_index], info_path, where))
             if not instances and not keep_empty:
@@ -798,16 +973,36 @@ class BopDataset:
     @staticmethod
     def _parse_info(entry: Any, path: Path, where: str) -> GTInfo:
         def box(key: str) -> tuple[int, int, int, int]:
-            values = _floats(_get(entry, key, path, where), 4, path, f"{where} {key}")
-            return tuple(int(v) for v in values)  # type: ignore[return-value]
+            label = f"{where} {key}"
+            values = _floats(_get(entry, key, path, where), 4, path, label)
+            out = tuple(_int(v, path, label) for v in values)
+            if out != (-1, -1, -1, -1) and (out[2] < 0 or out[3] < 0):
+                raise DatasetError(
+                    f"{path}: {label} must be [x, y, w, h] with w, h >= 0 (or [-1, -1, -1, -1] "
+                    f"when nothing is visible); got {list(out)}"
+                )
+            return out  # type: ignore[return-value]
 
+        def count(key: str) -> int:
+            return _int(_get(entry, key, path, where), path, f"{where} {key}", minimum=0)
+
+        counts = {key: count(key) for key in ("px_count_all", "px_count_valid", "px_count_visib")}
+        for part in ("px_count_valid", "px_count_visib"):
+            if counts[part] > counts["px_count_all"]:
+                raise DatasetError(
+                    f"{path}: {where} {part} ({counts[part]}) exceeds px_count_all "
+                    f"({counts['px_count_all']}): both count pixels of the full silhouette"
+                )
+        fraction = _number(_get(entry, "visib_fract", path, where), path, f"{where} visib_fract")
+        if not 0.0 <= fraction <= 1.0:
+            raise DatasetError(f"{path}: {where} visib_fract must lie in [0, 1]; got {fraction}")
         return GTInfo(
             bbox_obj=box("bbox_obj"),
             bbox_visib=box("bbox_visib"),
-            px_count_all=_int(_get(entry, "px_count_all", path, where), path, where),
-            px_count_valid=_int(_get(entry, "px_count_valid", path, where), path, where),
-            px_count_visib=_int(_get(entry, "px_count_visib", path, where), path, where),
-            visib_fract=float(_get(entry, "visib_fract", path, where)),
+            px_count_all=counts["px_count_all"],
+            px_count_valid=counts["px_count_valid"],
+            px_count_visib=counts["px_count_visib"],
+            visib_fract=fraction,
         )
 
     # -- queries ------------------------------------------------------------------------------

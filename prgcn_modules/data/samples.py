@@ -622,6 +622,29 @@ class ObjectSampleDataset(Dataset):
             f"index: {self.index_stats.summary()})"
         )
 
+    def _load_images(self, frame: FrameInfo, instance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """rgb, depth (metres) and visible mask of one instance, all of one size.
+
+        Raises:
+            DatasetError: an image is missing, does not decode, has the wrong dtype or
+                channels (from the reader), or its size differs from the colour image's;
+                the message names the file.
+        """
+        rgb = self.bop.load_rgb(frame)
+        depth = self.bop.load_depth(frame)
+        mask = self.bop.load_mask(frame, instance)
+        height, width = rgb.shape[:2]
+        for path, image in (
+            (frame.depth_path, depth),
+            (self.bop.mask_path(frame, instance), mask),
+        ):
+            if image.shape[:2] != (height, width):
+                raise DatasetError(
+                    f"{path} is {image.shape[1]}x{image.shape[0]} pixels but the colour image "
+                    f"{frame.rgb_path} is {width}x{height}: every image of a frame has one size"
+                )
+        return rgb, depth, mask
+
     def _sample(self, index: int) -> ObjectSample | None:
         frame_index, instance_index = self.items[index]
         frame: FrameInfo = self.bop.frames[frame_index]
@@ -630,10 +653,11 @@ class ObjectSampleDataset(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, index])
         pool = self._pools[instance.obj_id]
         picks = rng.choice(pool.shape[0], self.num_model_points + self.num_gt_points, replace=False)
+        rgb, depth, mask = self._load_images(frame, instance)
         return make_object_sample(
-            self.bop.load_rgb(frame),
-            self.bop.load_depth(frame),
-            self.bop.load_mask(frame, instance),
+            rgb,
+            depth,
+            mask,
             frame.K,
             instance.R,
             instance.t,
