@@ -155,6 +155,13 @@ def _configure_synth(parser: argparse.ArgumentParser) -> None:
         default=1,
         help="processes generating scenes in parallel (default 1)",
     )
+    parser.add_argument(
+        "--worker-retries",
+        type=_non_negative_int,
+        default=1,
+        metavar="R",
+        help="times the scenes of a worker process that died are generated again (default 1)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -176,6 +183,7 @@ def run_synth(args: argparse.Namespace) -> int:
         test_scenes=args.test_scenes,
         noise=not args.no_noise,
         workers=args.workers,
+        worker_retries=args.worker_retries,
         progress=not args.no_progress,
     )
     counts = {
@@ -235,7 +243,9 @@ def run_render_depth(args: argparse.Namespace) -> int:
     """``prgcn render-depth``: :func:`prgcn_modules.data.completion.complete_dataset`."""
     from .data.completion import complete_dataset
     from .data.render import PIXEL_CENTER_OFFSET
+    from .io import check_writable_folder
 
+    check_writable_folder(args.output_dir, what="OUTPUT_DIR")
     summary = complete_dataset(
         args.input_dir,
         args.output_dir,

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import secrets
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -41,9 +42,17 @@ from typing import IO, Any
 
 from .errors import DTypeError, InputError
 
-__all__ = ["atomic_open", "atomic_write_text", "atomic_write_bytes", "sync_files"]
+__all__ = [
+    "atomic_open",
+    "atomic_write_text",
+    "atomic_write_bytes",
+    "sync_files",
+    "check_writable_folder",
+    "remove_stale_temporaries",
+]
 
 _MODES = ("w", "wb")
+_TEMPORARY = re.compile(r"^\..+\.[0-9a-f]{12}\.tmp$")  # the names _temporary_path makes
 
 
 def _temporary_path(target: Path) -> Path:
@@ -225,3 +234,74 @@ def sync_files(
         if first is not None:
             raise first
         list(pool.map(_fsync_folder, parents))
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporary files that interrupted :func:`atomic_open` calls left in
+    ``folder`` (a ``SIGKILL`` or a power cut between the write and the rename leaves one,
+    named ``.<target>.<12 hex digits>.tmp``); other files are never touched.
+
+    Call it only where no other process is writing into ``folder`` at the same time.
+
+    Returns:
+        the deleted paths (none when the folder does not exist).
+    """
+    folder = Path(os.fspath(folder))
+    if not folder.is_dir():
+        return []
+    removed = []
+    for path in folder.iterdir():
+        if _TEMPORARY.match(path.name) and path.is_file():
+            try:
+                path.unlink()
+            except FileNotFoundError:
+                continue
+            removed.append(path)
+    return removed
+
+
+def check_writable_folder(path: str | os.PathLike[str], *, what: str = "output folder") -> Path:
+    """Refuse an output folder that cannot be written, before any work starts.
+
+    The folder itself when it exists, else its nearest existing ancestor (where it would be
+    created), must let this process create an entry: that is tried with a temporary
+    file (or folder) that is removed at once, so nothing is left behind. Permission bits
+    alone are not trusted (root ignores them; a read-only mount does not show in them).
+
+    Args:
+        path: the folder a command will write into (it need not exist yet).
+        what: how the message names it (``"--output folder"``, ``"dataset folder"``).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        InputError: the path or an ancestor is a file, or the folder (or the ancestor it
+            would be created in) cannot be written; the message names the folder.
+    """
+    folder = Path(os.fspath(path))
+    probe_in = folder
+    while not probe_in.exists():
+        if probe_in.parent == probe_in:
+            break
+        probe_in = probe_in.parent
+    if probe_in.exists() and not probe_in.is_dir():
+        raise InputError(
+            f"{what} {folder} cannot be created: {probe_in} is a file, not a folder"
+        )
+    try:
+        if probe_in == folder:
+            temporary, descriptor = _open_exclusive(folder / ".prgcn-write-check")
+            os.close(descriptor)
+            temporary.unlink()
+        else:
+            trial = probe_in / f".prgcn-write-check.{secrets.token_hex(6)}"
+            trial.mkdir()
+            trial.rmdir()
+    except OSError as error:
+        where = "" if probe_in == folder else f" (it would be created in {probe_in})"
+        raise InputError(
+            f"{what} {folder} cannot be written{where}: {error.strerror or error}; "
+            "choose another folder or fix its permissions"
+        ) from error
+    return folder

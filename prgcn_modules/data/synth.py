@@ -28,7 +28,15 @@ from 0 within each split.
 
 Resume: a scene whose JSON files exist (``BopWriter.scene_finished``) is skipped and never
 rewritten; an interrupted scene is generated again from its first frame. Every file is
-written atomically.
+written atomically, and the temporary files a killed run left behind are deleted when the
+next run starts, so a run killed at any point and run again ends byte-identical to one never
+interrupted (tested).
+
+Workers: with ``workers > 1`` each scene is generated in a worker process, at most one scene
+per worker at a time. A worker that dies (killed, out of memory) breaks the pool: the scenes
+that were in flight are named on stderr and generated again in a new pool, up to
+``worker_retries`` times; then a :class:`~prgcn_modules.errors.DatasetError` names them.
+Every scene finished before stays on disk (a rerun resumes after it).
 """
 
 from __future__ import annotations
@@ -38,9 +46,17 @@ import json
 import math
 import multiprocessing
 import os
+import sys
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    Future,
+    ProcessPoolExecutor,
+    ThreadPoolExecutor,
+    wait,
+)
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -51,13 +67,15 @@ import trimesh
 from tqdm import tqdm
 
 from ..errors import ConfigError, DatasetError, InputError
-from ..io import atomic_write_text
+from ..io import atomic_write_text, check_writable_folder, remove_stale_temporaries
 from .bop import BopWriter, compute_gt_info, load_models
 from .meshes import make_builtin_models
 from .noise import DepthNoiseConfig, add_depth_noise, snap_to_depth_grid, standard_normal
 from .render import RayCastRenderer, RenderOutput, TablePlane, random_light
 
 __all__ = ["generate_dataset", "default_intrinsics", "load_models_dir", "scene_split"]
+
+Job = tuple[int, str, int]  # (global scene index, split, scene id within the split)
 
 CONFIG_FILE = "synth_config.json"
 TRAIN_SPLIT = "train"
@@ -462,6 +480,7 @@ def generate_dataset(
     noise_config: DepthNoiseConfig | None = None,
     depth_scale: float = 1.0,
     workers: int = 1,
+    worker_retries: int = 1,
     progress: bool = True,
     timings: dict[str, float] | None = None,
 ) -> Path:
@@ -483,6 +502,9 @@ def generate_dataset(
         depth_scale: BOP depth scale, mm per stored unit.
         workers: processes generating scenes in parallel (1: in this process). The files
             do not depend on it.
+        worker_retries: how many times the scenes of a worker process that died are
+            generated again in a new pool before a DatasetError names them (module
+            docstring, Workers).
         progress: show a tqdm progress bar over frames.
         timings: if a dict, seconds spent are added to ``"setup"`` (models, camera),
             ``"scene"`` (layouts, cameras), ``"rays"``, ``"shading"``, ``"noise"`` (depth
@@ -494,9 +516,10 @@ def generate_dataset(
         the dataset root as a :class:`pathlib.Path`.
 
     Raises:
-        InputError: a bad argument; ConfigError: ``out_dir`` was generated with other
-        settings; DatasetError: ``out_dir`` holds files that are not a generated dataset, or
-        ``models_dir`` is unusable.
+        InputError: a bad argument, or ``out_dir`` cannot be written (refused before any
+        work); ConfigError: ``out_dir`` was generated with other settings; DatasetError:
+        ``out_dir`` holds files that are not a generated dataset, ``models_dir`` is
+        unusable, or a worker process died more than ``worker_retries`` times.
     """
     # the shared checks live with torch's; imported here, so worker processes never need torch
     from .._validation import check_positive_int
@@ -507,6 +530,7 @@ def generate_dataset(
     width = check_positive_int(width, "width", minimum=8)
     height = check_positive_int(height, "height", minimum=8)
     workers = check_positive_int(workers, "workers")
+    worker_retries = check_positive_int(worker_retries, "worker_retries", minimum=0)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed must be an integer >= 0; got {seed!r}")
     if split_fraction is not None and test_scenes is not None:
@@ -524,7 +548,7 @@ def generate_dataset(
             f"noise_config.depth_scale {noise_config.depth_scale} differs from depth_scale "
             f"{depth_scale}"
         )
-    out = Path(out_dir)
+    out = check_writable_folder(out_dir, what="output folder")
     models_path = None if models_dir is None else Path(models_dir).resolve()
     if models_path is not None and not models_path.is_dir():
         raise DatasetError(f"models folder {models_path} does not exist")
@@ -571,6 +595,7 @@ def generate_dataset(
             plan.append((index, split, counters[split]))
             counters[split] += 1
         todo = [job for job in plan if not generator.writer.scene_finished(job[1], job[2])]
+        _remove_temporaries(out, todo)  # what a killed run left in its unfinished scenes
         with tqdm(
             total=len(todo) * frames_per_scene, disable=not progress, unit="frame", desc="synth"
         ) as bar:
@@ -579,22 +604,103 @@ def generate_dataset(
                     bar.update(generator.scene(*job, clock))
                 generator.flush(clock)
             else:
-                context = multiprocessing.get_context("spawn")
-                with ProcessPoolExecutor(
-                    max_workers=min(workers, len(todo)),
-                    mp_context=context,
-                    initializer=_worker_init,
-                    initargs=(out, settings),
-                ) as pool:
-                    for frames, worker_clock in pool.map(_worker_scene, todo):
-                        for key, seconds in worker_clock.items():
-                            clock[key] = clock.get(key, 0.0) + seconds
-                        bar.update(frames)
+                pending = todo
+                for attempt in range(worker_retries + 1):
+                    lost = _run_pool(pending, min(workers, len(pending)), out, settings, clock, bar)
+                    lost = [job for job in lost if not generator.writer.scene_finished(*job[1:])]
+                    if not lost:
+                        break
+                    names = _scene_names(out, lost)
+                    if attempt == worker_retries:
+                        finished = sum(generator.writer.scene_finished(*job[1:]) for job in plan)
+                        raise DatasetError(
+                            f"a generator worker process died while generating {names}; "
+                            f"{worker_retries} retr{'y' if worker_retries == 1 else 'ies'} "
+                            f"failed too. The {finished} finished scene(s) of {out} are kept: "
+                            "run the same command again to resume (out of memory? try fewer "
+                            "--workers)"
+                        )
+                    print(
+                        f"synth: a generator worker process died while generating {names}; "
+                        f"generating them again (retry {attempt + 1} of {worker_retries})",
+                        file=sys.stderr,
+                    )
+                    _remove_temporaries(out, lost)
+                    pending = lost
         if (out / TEST_SPLIT).is_dir():
             generator.writer.write_test_targets(TEST_SPLIT)
     finally:
         generator.close()
     return out
+
+
+def _remove_temporaries(out: Path, jobs: list[Job]) -> None:
+    """Delete the temporary files an interrupted run left beside the dataset files and in
+    the unfinished scenes ``jobs`` (only this process writes there now)."""
+    folders = [out, out / "models"]
+    for _, split, scene_id in jobs:
+        scene = out / split / f"{scene_id:06d}"
+        folders += [out / split, scene] + [scene / kind for kind in _IMAGE_FOLDERS]
+    for folder in dict.fromkeys(folders):
+        remove_stale_temporaries(folder)
+
+
+_IMAGE_FOLDERS = ("rgb", "depth", "mask", "mask_visib")
+
+
+def _scene_names(out: Path, jobs: list[Job]) -> str:
+    names = [
+        f"{out / split / f'{scene_id:06d}'} (scene {index})"
+        for index, split, scene_id in jobs
+    ]
+    return ("scene " if len(names) == 1 else "scenes ") + ", ".join(names)
+
+
+def _run_pool(
+    jobs: list[Job],
+    workers: int,
+    out: Path,
+    settings: dict[str, Any],
+    clock: dict[str, float],
+    bar: tqdm,
+) -> list[Job]:
+    """Generate ``jobs`` in ``workers`` processes, at most one scene per worker at a time (so
+    the scenes in flight when a worker dies are known); return those lost to a dead worker
+    (every job in flight or not yet started once the pool broke)."""
+    context = multiprocessing.get_context("spawn")
+    queue = list(reversed(jobs))
+    lost: list[Job] = []
+    with ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=context,
+        initializer=_worker_init,
+        initargs=(out, settings),
+    ) as pool:
+        running: dict[Future, Job] = {}
+        while queue or running:
+            while queue and len(running) < workers:
+                job = queue.pop()
+                try:
+                    running[pool.submit(_worker_scene, job)] = job
+                except BrokenProcessPool:
+                    lost.append(job)
+            if not running:
+                break
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                job = running.pop(future)
+                try:
+                    frames, worker_clock = future.result()
+                except BrokenProcessPool:
+                    lost.append(job)
+                    continue
+                for key, seconds in worker_clock.items():
+                    clock[key] = clock.get(key, 0.0) + seconds
+                bar.update(frames)
+            if lost:  # the pool is broken: nothing more can run in it
+                lost += [running.pop(future) for future in list(running)] + queue[::-1]
+                queue = []
+    return sorted(set(lost))
 
 
 def _plain(value: Any) -> Any:

@@ -60,15 +60,32 @@ def save_checkpoint(path: str | os.PathLike[str], state: Mapping[str, Any]) -> P
 
     Returns:
         the path written.
+
+    Raises:
+        CheckpointError: the write failed (a full disk, an I/O error, a folder that cannot
+            be written): the message names the file and the cause; the temporary file is
+            removed and a file already at ``path`` keeps its old content.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = dict(state)
     payload["format"] = CHECKPOINT_FORMAT
     payload["format_version"] = CHECKPOINT_FORMAT_VERSION
     payload.setdefault("library_version", _library_version())
-    with atomic_open(path, "wb") as handle:
-        torch.save(payload, handle)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(path, "wb") as handle:
+            torch.save(payload, handle)
+    except (OSError, RuntimeError) as error:
+        # torch's zip writer reports a failed write as a RuntimeError; the OSError that
+        # caused it, when there is one, names the reason (e.g. "No space left on device")
+        cause = error if isinstance(error, OSError) else error.__context__
+        reason = (
+            f"{cause.strerror or cause}" if isinstance(cause, OSError) else f"{error}".strip()
+        )
+        kept = "; the file already there is unchanged" if path.is_file() else ""
+        raise CheckpointError(
+            f"could not write checkpoint {path}: {reason}{kept} (nothing half-written is left)"
+        ) from error
     return path
 
 

@@ -16,6 +16,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..io import check_writable_folder
+
 __all__ = ["ENGINE_COMMANDS"]
 
 
@@ -87,6 +89,7 @@ def _run_train(args: argparse.Namespace) -> int:
     from .train import run_training
 
     config = load_config(args.config, overrides=_shortcut_overrides(args))
+    check_writable_folder(config.output_dir, what="output folder (output_dir)")
     summary, _ = run_training(config, resume=args.resume, command=sys.argv)
     return 0 if summary is not None else 1
 
@@ -153,6 +156,9 @@ def _run_eval(args: argparse.Namespace) -> int:
     from .runlog import write_run_info
 
     model_file = _resolve_model_file(args.checkpoint)
+    output = check_writable_folder(
+        args.output or model_file.parent / "eval", what="--output folder"
+    )
     model, state, config = load_trained_model(model_file, device=args.device)
     if args.overrides:
         config = config_from_dict(
@@ -162,7 +168,6 @@ def _run_eval(args: argparse.Namespace) -> int:
     if root is None and config.data.root is None:
         saved = state.get("dataset", {}).get("root")
         root = Path(saved) if saved and Path(saved).is_dir() else None  # None: regenerate
-    output = args.output or model_file.parent / "eval"
     write_run_info(
         output,
         config,
@@ -255,10 +260,14 @@ def _run_infer(args: argparse.Namespace) -> int:
     )
 
     model_file = _resolve_model_file(args.checkpoint)
+    check_writable_folder(args.output, what="--output folder")
+    unusable: list[dict] = []
     if args.bop is not None:
         if args.scene is None or args.image is None:
             raise InputError("--bop needs --scene and --image")
-        rgb, depth, K, instances = bop_frame_instances(args.bop, args.split, args.scene, args.image)
+        rgb, depth, K, instances = bop_frame_instances(
+            args.bop, args.split, args.scene, args.image, skipped=unusable
+        )
         source = {
             "bop": str(args.bop),
             "split": args.split,
@@ -294,6 +303,7 @@ def _run_infer(args: argparse.Namespace) -> int:
         draw=args.draw,
         seed=args.seed,
         source=source,
+        skipped=unusable,
     )
     for item in content["instances"]:
         extra = f", ADD {item['add'] * 100:.2f} cm" if item.get("add") is not None else ""

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from ..errors import DatasetError, InputError, ShapeError
-from ..io import atomic_open, atomic_write_text
+from ..io import atomic_open, atomic_write_text, check_writable_folder
 
 __all__ = [
     "InstanceMask",
@@ -128,69 +128,133 @@ class PoseResult:
 
 
 def read_rgb(path: str | os.PathLike[str]) -> np.ndarray:
-    """An image file as (H, W, 3) uint8 RGB."""
+    """An image file as (H, W, 3) uint8 RGB (grey is expanded, alpha dropped, 16 bit scaled).
+
+    Raises:
+        DatasetError: the file is missing or does not decode as an image (naming it).
+    """
     path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"rgb image {path} cannot be read: it does not exist")
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
-        raise DatasetError(f"rgb image {path} does not exist or cannot be read")
+        raise DatasetError(f"rgb image {path} cannot be decoded as an image")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def read_depth(path: str | os.PathLike[str], *, depth_scale: float = 1.0) -> np.ndarray:
     """A depth image as (H, W) float32 metres (0 = missing).
 
-    A ``.npy`` file holds metres already; an image file must be single-channel 16-bit, and
+    A ``.npy`` file holds metres already (float or integer, finite: mark a missing
+    measurement with 0, never NaN); an image file must be single-channel 16-bit, and
     ``value × depth_scale`` is millimetres (BOP).
+
+    Raises:
+        InputError: ``depth_scale`` is not a finite number > 0.
+        DatasetError: the file is missing, does not decode, is not single-channel 16-bit,
+            is not a numeric 2-D ``.npy`` array, or holds NaN, infinite or negative depths
+            (the message names the file).
     """
+    if isinstance(depth_scale, bool) or not (
+        isinstance(depth_scale, int | float) and math.isfinite(depth_scale) and depth_scale > 0
+    ):
+        raise InputError(
+            f"depth_scale must be a finite number > 0 (mm per unit); got {depth_scale!r}"
+        )
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"depth image {path} does not exist")
     if path.suffix.lower() == ".npy":
-        depth = np.load(path).astype(np.float32)
+        try:
+            array = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as error:
+            raise DatasetError(f"depth array {path} cannot be read as .npy: {error}") from error
+        if not isinstance(array, np.ndarray) or array.dtype.kind not in "fiu":
+            raise DatasetError(
+                f"depth array {path} must hold numbers (float metres); got dtype "
+                f"{getattr(array, 'dtype', type(array).__name__)}"
+            )
+        depth = array.astype(np.float32)
+        if depth.ndim != 2:
+            raise DatasetError(f"depth array {path} must be (H, W); got shape {tuple(depth.shape)}")
+        if not np.isfinite(depth).all():
+            raise DatasetError(
+                f"depth array {path} holds NaN or infinite values; mark missing depth with 0"
+            )
+        if (depth < 0).any():
+            raise DatasetError(f"depth array {path} holds negative depths (metres must be >= 0)")
     else:
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if raw is None:
-            raise DatasetError(f"depth image {path} cannot be read")
+            raise DatasetError(f"depth image {path} cannot be decoded as an image")
         if raw.ndim != 2 or raw.dtype != np.uint16:
             raise DatasetError(
                 f"depth image {path} must be a single-channel 16-bit PNG (value × depth_scale = "
                 f"mm); got {raw.dtype} with shape {tuple(raw.shape)}"
             )
         depth = raw.astype(np.float32) * np.float32(depth_scale / 1000.0)
-    if depth.ndim != 2:
-        raise ShapeError(f"depth {path} must be (H, W); got {tuple(depth.shape)}")
     return depth
 
 
 def read_mask(path: str | os.PathLike[str]) -> np.ndarray:
-    """A mask image as (H, W) bool (non-zero = object)."""
+    """A mask image as (H, W) bool (non-zero = object; the first channel of a colour image).
+
+    Raises:
+        DatasetError: the file is missing or does not decode as an image (naming it).
+    """
     path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"mask {path} cannot be read: it does not exist")
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise DatasetError(f"mask {path} does not exist or cannot be read")
+        raise DatasetError(f"mask {path} cannot be decoded as an image")
     if image.ndim == 3:
         image = image[..., 0]
     return image > 0
 
 
 def read_intrinsics(value: str) -> np.ndarray:
-    """K (3, 3) from ``"fx,fy,cx,cy"`` or a BOP ``camera.json`` (``fx``, ``fy``, ``cx``, ``cy``)."""
+    """K (3, 3) from ``"fx,fy,cx,cy"`` or a BOP ``camera.json`` (``fx``, ``fy``, ``cx``, ``cy``).
+
+    Raises:
+        InputError: the string is not four comma-separated finite numbers, or fx/fy <= 0.
+        DatasetError: the camera file is missing, not JSON, or lacks a usable fx/fy/cx/cy
+            (the message names the file and the key).
+    """
     path = Path(value)
     if path.suffix.lower() == ".json":
         if not path.is_file():
             raise DatasetError(f"camera file {path} does not exist")
-        data = json.loads(path.read_text(encoding="utf-8"))
         try:
-            fx, fy, cx, cy = (float(data[key]) for key in ("fx", "fy", "cx", "cy"))
-        except (KeyError, TypeError, ValueError) as error:
-            raise DatasetError(f"{path} must hold fx, fy, cx, cy: {error}") from error
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise DatasetError(f"camera file {path} is not valid JSON: {error}") from error
+        if not isinstance(data, Mapping):
+            raise DatasetError(f"camera file {path} must hold an object with fx, fy, cx, cy")
+        values = []
+        for key in ("fx", "fy", "cx", "cy"):
+            item = data.get(key)
+            if isinstance(item, bool) or not isinstance(item, int | float):
+                raise DatasetError(f"camera file {path}: {key} must be a number; got {item!r}")
+            values.append(float(item))
+        where = f"camera file {path}"
+        error_type: type[Exception] = DatasetError
     else:
         try:
-            fx, fy, cx, cy = (float(v) for v in value.split(","))
-        except ValueError as error:
+            values = [float(v) for v in value.split(",")]
+        except ValueError:
+            values = []
+        if len(values) != 4:
             raise InputError(
                 f"intrinsics must be 'fx,fy,cx,cy' or a camera.json path; got {value!r}"
-            ) from error
+            )
+        where = f"intrinsics {value!r}"
+        error_type = InputError
+    fx, fy, cx, cy = values
+    if not all(math.isfinite(v) for v in values):
+        raise error_type(f"{where}: fx, fy, cx, cy must be finite numbers; got {values}")
+    if not (fx > 0 and fy > 0):
+        raise error_type(f"{where}: the focal lengths fx, fy must be > 0; got {fx}, {fy}")
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
@@ -403,13 +467,24 @@ def run_inference(
     draw: str = "both",
     seed: int = 0,
     source: Mapping[str, Any] | None = None,
+    skipped: Sequence[Mapping[str, Any]] = (),
 ) -> dict[str, Any]:
     """Load the model, estimate every instance, write ``poses.json`` and ``overlay.png``.
 
+    Args:
+        skipped: instances already found unusable (``{"obj_id", "mask", "reason"}``, e.g.
+            from :func:`bop_frame_instances`); listed under ``skipped`` with the others.
+
     Returns:
         the JSON content (with ``"files"``: the paths written).
+
+    Raises:
+        InputError: ``output_dir`` cannot be written (checked before the model is loaded).
+        ShapeError: rgb, depth and the masks differ in size.
     """
     from .build import load_trained_model
+
+    check_writable_folder(output_dir, what="output folder")
 
     if rgb.shape[:2] != depth.shape[:2]:
         raise ShapeError(
@@ -423,7 +498,7 @@ def run_inference(
             )
     model, state, config = load_trained_model(checkpoint, device=device)
     objects = state["objects"]
-    results, skipped = estimate_poses(
+    results, unusable = estimate_poses(
         model,
         objects,
         rgb,
@@ -444,7 +519,7 @@ def run_inference(
         "K": np.asarray(K, dtype=float).tolist(),
         "convention": "p_cam = R @ p_obj + t; R row-major; t in metres; OpenCV camera frame",
         "instances": [r.to_dict() for r in results],
-        "skipped": skipped,
+        "skipped": [dict(item) for item in skipped] + unusable,
         "files": {k: str(v) for k, v in files.items()},
     }
     atomic_write_text(files["poses"], json.dumps(content, indent=2, default=_json_default) + "\n")
@@ -465,8 +540,13 @@ def bop_frame_instances(
     im_id: int,
     *,
     preset: str | None = None,
+    skipped: list[dict[str, Any]] | None = None,
 ):
-    """rgb, depth, K and the visible-mask instances (with GT poses) of one BOP frame."""
+    """rgb, depth, K and the visible-mask instances (with GT poses) of one BOP frame.
+
+    An instance without a ``mask_visib`` file is left out; when ``skipped`` is a list, it
+    gets ``{"obj_id", "mask", "reason": "no_mask"}`` for each such instance.
+    """
     from ..data.bop import BopDataset
 
     bop = BopDataset(root, split, preset=preset, scene_ids=[scene_id])
@@ -474,6 +554,12 @@ def bop_frame_instances(
     if not frames:
         raise DatasetError(f"image {im_id} not found in scene {scene_id} of {Path(root) / split}")
     frame = frames[0]
+    if skipped is not None:
+        skipped.extend(
+            {"obj_id": int(i.obj_id), "mask": str(bop.mask_path(frame, i)), "reason": "no_mask"}
+            for i in frame.instances
+            if not bop.mask_path(frame, i).is_file()
+        )
     instances = [
         InstanceMask(
             mask=bop.load_mask(frame, instance),

@@ -54,7 +54,8 @@ def test_a_crash_in_the_middle_of_a_save_keeps_the_previous_file(tmp_path, monke
         raise OSError("disk full (simulated)")
 
     monkeypatch.setattr(checkpoint_module.torch, "save", crashing_save)
-    with pytest.raises(OSError, match="simulated"):
+    # the OSError becomes a CheckpointError naming the file and the cause
+    with pytest.raises(CheckpointError, match=r"c\.pt: disk full \(simulated\); the file already"):
         save_checkpoint(path, _state(2.0))
     monkeypatch.undo()
     assert path.read_bytes() == before
