@@ -47,6 +47,8 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "validate_section",
+    "check_value_ranges",
+    "VALUE_RANGES",
     "parse_override",
     "apply_overrides",
     "load_config",
@@ -320,12 +322,15 @@ def config_from_dict(cls: type[T], data: Mapping[str, Any] | None, *, prefix: st
             raise ConfigError(_unknown_key_message(str(key), prefix, fields))
     kwargs = {name: _coerce(value, hints[name], prefix + name) for name, value in data.items()}
     try:
-        return cls(**kwargs)
+        config = cls(**kwargs)
     except (TypeError, ValueError) as error:
         if isinstance(error, ConfigError):
             raise
         section = prefix.rstrip(".") or cls.__name__
         raise ConfigError(f"invalid config section {section}: {error}") from error
+    if cls is RunConfig:
+        check_value_ranges(config)
+    return config
 
 
 def config_to_dict(config: Any) -> Any:
@@ -489,3 +494,119 @@ def save_config(config: Any, path: str | os.PathLike[str]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, text)
     return path
+
+
+# --------------------------------------------------------------------------------------------
+# value ranges (kept in this one section: a new option adds one line to VALUE_RANGES)
+
+
+class _Range:
+    """``low < value`` / ``low <= value`` and the same at the top; None bounds are open."""
+
+    def __init__(self, low=None, high=None, *, low_open=False, high_open=False, text=""):
+        self.low, self.high, self.low_open, self.high_open = low, high, low_open, high_open
+        self.text = text
+
+    def holds(self, value: Any) -> bool:
+        if isinstance(value, float) and value != value:  # NaN fits no range
+            return False
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        if self.high is not None and (
+            value >= self.high if self.high_open else value > self.high
+        ):
+            return False
+        return value not in (float("inf"), float("-inf"))
+
+
+_COUNT = _Range(1, text="an integer >= 1")
+_NON_NEGATIVE_INT = _Range(0, text="an integer >= 0")
+_POSITIVE = _Range(0, low_open=True, text="a finite number > 0")
+_NON_NEGATIVE = _Range(0, text="a finite number >= 0")
+_FRACTION = _Range(0, 1, text="a number in [0, 1]")
+
+VALUE_RANGES: dict[str, _Range] = {
+    "data.num_points": _COUNT,
+    "data.num_model_points": _COUNT,
+    "data.num_gt_points": _COUNT,
+    "data.num_workers": _NON_NEGATIVE_INT,
+    "data.max_bad_fraction": _FRACTION,
+    "data.synth.num_scenes": _COUNT,
+    "data.synth.frames_per_scene": _COUNT,
+    "data.synth.seed": _NON_NEGATIVE_INT,
+    "train.epochs": _COUNT,
+    "train.batch_size": _COUNT,
+    "train.prn_batch_size": _COUNT,
+    "train.max_steps_per_epoch": _COUNT,
+    "train.time_budget_s": _POSITIVE,
+    "train.seed": _NON_NEGATIVE_INT,
+    "train.num_threads": _COUNT,
+    "train.checkpoint_every_steps": _NON_NEGATIVE_INT,
+    "train.keep_last": _COUNT,
+    "train.log_every_steps": _COUNT,
+    "train.optim.lr": _POSITIVE,
+    "train.optim.discriminator_lr": _POSITIVE,
+    "train.optim.betas[0]": _Range(0, 1, high_open=True, text="a number in [0, 1)"),
+    "train.optim.betas[1]": _Range(0, 1, high_open=True, text="a number in [0, 1)"),
+    "train.optim.weight_decay": _NON_NEGATIVE,
+    "train.optim.lr_decay": _Range(0, 1, low_open=True, text="a number in (0, 1]"),
+    "train.optim.lr_decay_at": _FRACTION,
+    "train.optim.grad_clip_norm": _POSITIVE,
+    "train.schedule.prn_epochs": _NON_NEGATIVE_INT,
+    "train.schedule.alternate_epochs": _NON_NEGATIVE_INT,
+    "train.schedule.alternate_every": _COUNT,
+    "train.schedule.discriminator_steps": _NON_NEGATIVE_INT,
+    "eval.batch_size": _COUNT,
+    "eval.max_samples": _COUNT,
+    "eval.threshold_fraction": _POSITIVE,
+    "eval.auc_max_threshold": _POSITIVE,
+    "eval.adds_threshold": _POSITIVE,
+}
+"""The allowed range of each numeric setting, by dotted key (``None`` is always allowed
+where the field is optional: it means "off" or "the default")."""
+
+
+def _lookup(config: Any, key: str) -> Any:
+    value = config
+    for part in key.split("."):
+        name, _, index = part.partition("[")
+        value = getattr(value, name, None) if not isinstance(value, Mapping) else value.get(name)
+        if value is not None and index:
+            value = value[int(index.rstrip("]"))]
+    return value
+
+
+def check_value_ranges(config: RunConfig) -> RunConfig:
+    """Refuse settings outside their range (:data:`VALUE_RANGES`) before any work starts:
+    a negative learning rate, a batch size of 0, NaN, ``model.k`` larger than
+    ``data.num_points`` (the kNN graph of N points has at most N neighbours per point).
+
+    Returns:
+        ``config`` unchanged.
+
+    Raises:
+        ConfigError: names the dotted key, the allowed range and the value.
+    """
+    for key, allowed in VALUE_RANGES.items():
+        value = _lookup(config, key)
+        if value is not None and not allowed.holds(value):
+            raise ConfigError(f"config key {key!r} must be {allowed.text}; got {value!r}")
+    model = config.model
+    for key in ("k", "num_refined_samples", "num_refined"):
+        value = model.get(key)
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int) or value < 1
+        ):
+            raise ConfigError(f"config key 'model.{key}' must be an integer >= 1; got {value!r}")
+    k = model.get("k")
+    if k is None:
+        from ..nn.prgcn import PRGCNConfig  # the model's own default (torch: imported only here)
+
+        k = {f.name: f.default for f in dataclasses.fields(PRGCNConfig)}["k"]
+    if k > config.data.num_points:
+        raise ConfigError(
+            f"config key 'model.k' ({k}) must be <= data.num_points ({config.data.num_points}): "
+            "each point's kNN graph holds at most the N raw points; lower model.k or raise "
+            "data.num_points"
+        )
+    return config
