@@ -305,8 +305,8 @@ class ObjectModel:
             raise DatasetError(
                 f"{where} does not fit models_info.json object {self.obj_id}: its bounding box "
                 f"(min {np.round(low * MM_PER_M, 3).tolist()} mm, size "
-                f"{np.round((high - low) * MM_PER_M, 3).tolist()} mm) differs from min_x/y/z, "
-                f"size_x/y/z by {deviation * MM_PER_M:.3g} mm (tolerance "
+                f"{np.round((high - low) * MM_PER_M, 3).tolist()} mm) differs from min_x, "
+                f"min_y, min_z, size_x, size_y, size_z by {deviation * MM_PER_M:.3g} mm (tolerance "
                 f"{tolerance * MM_PER_M:.3g} mm); is the mesh in millimetres?"
             )
         return mesh
@@ -683,7 +683,9 @@ def _parse_model(
     where = f"object {obj_id}"
     if not isinstance(entry, Mapping):
         raise DatasetError(f"{path}: {where} must map to an object with diameter, min_x, ...")
-    diameter = _number(_get(entry, "diameter", path, where), path, f"{where} diameter", positive=True)
+    diameter = _number(
+        _get(entry, "diameter", path, where), path, f"{where} diameter", positive=True
+    )
     mins = np.array(
         [_number(_get(entry, f"min_{a}", path, where), path, f"{where} min_{a}") for a in "xyz"]
     )
@@ -698,9 +700,9 @@ def _parse_model(
     longest, diagonal = float(sizes.max()), float(np.linalg.norm(sizes))
     if not longest * (1 - 1e-3) - 1e-6 <= diameter <= diagonal * (1 + 1e-3) + 1e-6:
         raise DatasetError(
-            f"{path}: {where} diameter {diameter} mm does not fit its box size_x/y/z "
-            f"{sizes.tolist()} mm (it must lie between the longest side {longest:.6g} and the "
-            f"diagonal {diagonal:.6g})"
+            f"{path}: {where} diameter {diameter} mm does not fit its box (size_x, size_y, "
+            f"size_z) = {sizes.tolist()} mm: it must lie between the longest side "
+            f"{longest:.6g} and the diagonal {diagonal:.6g}"
         )
     discrete = []
     for index, matrix in enumerate(_list_of(entry, "symmetries_discrete", path, where)):
