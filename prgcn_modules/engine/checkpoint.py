@@ -71,14 +71,16 @@ def save_checkpoint(path: str | os.PathLike[str], state: Mapping[str, Any]) -> P
     payload["format"] = CHECKPOINT_FORMAT
     payload["format_version"] = CHECKPOINT_FORMAT_VERSION
     payload.setdefault("library_version", _library_version())
+    writer = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_open(path, "wb") as handle:
-            torch.save(payload, handle)
+            writer = _RecordingWriter(handle)
+            torch.save(payload, writer)
     except (OSError, RuntimeError) as error:
-        # torch's zip writer reports a failed write as a RuntimeError; the OSError that
-        # caused it, when there is one, names the reason (e.g. "No space left on device")
-        cause = error if isinstance(error, OSError) else error.__context__
+        # torch's zip writer may report a failed write as a RuntimeError ("unexpected
+        # pos"): the OSError the file raised first names the reason ("No space left ...")
+        cause = error if isinstance(error, OSError) else getattr(writer, "error", None)
         reason = (
             f"{cause.strerror or cause}" if isinstance(cause, OSError) else f"{error}".strip()
         )
@@ -87,6 +89,25 @@ def save_checkpoint(path: str | os.PathLike[str], state: Mapping[str, Any]) -> P
             f"could not write checkpoint {path}: {reason}{kept} (nothing half-written is left)"
         ) from error
     return path
+
+
+class _RecordingWriter:
+    """A binary file's ``write``/``flush`` for ``torch.save``, keeping the first OSError."""
+
+    def __init__(self, handle: Any) -> None:
+        self.handle = handle
+        self.error: OSError | None = None
+
+    def write(self, data: Any) -> int:
+        try:
+            return self.handle.write(data)
+        except OSError as error:
+            if self.error is None:
+                self.error = error
+            raise
+
+    def flush(self) -> None:
+        self.handle.flush()
 
 
 def verify_checkpoint(path: str | os.PathLike[str]) -> str | None:
