@@ -152,13 +152,25 @@ def _kill_a_worker_mid_scene(out: Path, process: subprocess.Popen, frames: int) 
     os.kill(workers[0], signal.SIGKILL)
 
 
+def _run_with_a_dead_worker(folder: Path, retries: int, attempts: int = 3):
+    """Run with 2 workers and SIGKILL one after 2 frames; on a loaded machine the kill can
+    land after the last scene was finished (then nothing is lost and the run succeeds):
+    try again in a fresh folder, up to ``attempts`` times, until a death was noticed."""
+    for attempt in range(attempts):
+        out = folder / f"attempt{attempt}"
+        process = _start(out, "--workers", "2", "--worker-retries", str(retries))
+        _kill_a_worker_mid_scene(out, process, 2)
+        _, stderr = process.communicate(timeout=300)
+        if "a generator worker process died" in stderr:
+            return out, process.returncode, stderr
+        assert process.returncode == 0, stderr  # a late kill: nothing was lost
+    raise AssertionError(f"no kill landed mid-scene in {attempts} attempts")
+
+
 @pytest.mark.slow
 def test_a_dead_worker_is_named_and_its_scene_generated_again(reference, tmp_path):
-    out = tmp_path / "data"
-    process = _start(out, "--workers", "2", "--worker-retries", "1")
-    _kill_a_worker_mid_scene(out, process, 2)
-    stdout, stderr = process.communicate(timeout=300)
-    assert process.returncode == 0, stderr
+    out, returncode, stderr = _run_with_a_dead_worker(tmp_path, retries=1)
+    assert returncode == 0, stderr
     assert "a generator worker process died while generating scene" in stderr
     assert "generating them again (retry 1 of 1)" in stderr
     assert str(out) in stderr  # the lost scenes are named by their folders
@@ -167,11 +179,8 @@ def test_a_dead_worker_is_named_and_its_scene_generated_again(reference, tmp_pat
 
 @pytest.mark.slow
 def test_a_dead_worker_without_retries_stops_with_a_clear_error(reference, tmp_path):
-    out = tmp_path / "data"
-    process = _start(out, "--workers", "2", "--worker-retries", "0")
-    _kill_a_worker_mid_scene(out, process, 2)
-    stdout, stderr = process.communicate(timeout=300)
-    assert process.returncode == 2, stderr
+    out, returncode, stderr = _run_with_a_dead_worker(tmp_path, retries=0)
+    assert returncode == 2, stderr
     lines = stderr.strip().splitlines()
     assert lines[-1].startswith("prgcn synth: error: a generator worker process died while "), lines
     assert "run the same command again to resume" in lines[-1]
