@@ -578,8 +578,9 @@ def _lookup(config: Any, key: str) -> Any:
 
 def check_value_ranges(config: RunConfig) -> RunConfig:
     """Refuse settings outside their range (:data:`VALUE_RANGES`) before any work starts:
-    a negative learning rate, a batch size of 0, NaN, ``model.k`` larger than
-    ``data.num_points`` (the kNN graph of N points has at most N neighbours per point).
+    a negative learning rate, a batch size of 0, NaN, and for PR-GCN (``model.type``
+    absent or ``"prgcn"``) ``model.k`` larger than ``data.num_points`` (the kNN graph of N
+    points has at most N neighbours per point).
 
     Returns:
         ``config`` unchanged.
@@ -592,6 +593,8 @@ def check_value_ranges(config: RunConfig) -> RunConfig:
         if value is not None and not allowed.holds(value):
             raise ConfigError(f"config key {key!r} must be {allowed.text}; got {value!r}")
     model = config.model
+    if model.get("type", "prgcn") != "prgcn":  # another registered model checks its own
+        return config
     for key in ("k", "num_refined_samples", "num_refined"):
         value = model.get(key)
         if value is not None and (

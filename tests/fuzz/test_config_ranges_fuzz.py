@@ -141,3 +141,11 @@ def test_train_refuses_a_bad_value_before_any_work(tmp_path, capsys):
         "prgcn train: error: config key 'train.optim.lr' must be a finite number > 0; got -1.0"
     )
     assert not (tmp_path / "run").exists()  # nothing written, no dataset generated
+
+
+def test_the_knn_limit_is_pr_gcn_s_only():
+    """Another registered model (``model.type``) has no k: few points are its own affair."""
+    config = load_config(overrides=["model.type=densefusion", "data.num_points=10"])
+    assert config.data.num_points == 10
+    with pytest.raises(ConfigError, match=r"'model\.k' \(30\)"):
+        load_config(overrides=["model.type=prgcn", "data.num_points=10"])
