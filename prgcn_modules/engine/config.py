@@ -538,7 +538,7 @@ VALUE_RANGES: dict[str, _Range] = {
     "train.batch_size": _COUNT,
     "train.prn_batch_size": _COUNT,
     "train.max_steps_per_epoch": _COUNT,
-    "train.time_budget_s": _POSITIVE,
+    "train.time_budget_s": _NON_NEGATIVE,  # 0: stop after the first step (smoke runs)
     "train.seed": _NON_NEGATIVE_INT,
     "train.num_threads": _COUNT,
     "train.checkpoint_every_steps": _NON_NEGATIVE_INT,

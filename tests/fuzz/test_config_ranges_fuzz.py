@@ -41,7 +41,7 @@ VALID = {
     "train.batch_size": _count,
     "train.prn_batch_size": _count,
     "train.max_steps_per_epoch": _count,
-    "train.time_budget_s": _positive,
+    "train.time_budget_s": lambda v: v >= 0 and math.isfinite(v),
     "train.seed": _non_negative,
     "train.num_threads": _count,
     "train.checkpoint_every_steps": _non_negative,
