@@ -60,16 +60,54 @@ def save_checkpoint(path: str | os.PathLike[str], state: Mapping[str, Any]) -> P
 
     Returns:
         the path written.
+
+    Raises:
+        CheckpointError: the write failed (a full disk, an I/O error, a folder that cannot
+            be written): the message names the file and the cause; the temporary file is
+            removed and a file already at ``path`` keeps its old content.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = dict(state)
     payload["format"] = CHECKPOINT_FORMAT
     payload["format_version"] = CHECKPOINT_FORMAT_VERSION
     payload.setdefault("library_version", _library_version())
-    with atomic_open(path, "wb") as handle:
-        torch.save(payload, handle)
+    writer = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(path, "wb") as handle:
+            writer = _RecordingWriter(handle)
+            torch.save(payload, writer)
+    except (OSError, RuntimeError) as error:
+        # torch's zip writer may report a failed write as a RuntimeError ("unexpected
+        # pos"): the OSError the file raised first names the reason ("No space left ...")
+        cause = error if isinstance(error, OSError) else getattr(writer, "error", None)
+        reason = (
+            f"{cause.strerror or cause}" if isinstance(cause, OSError) else f"{error}".strip()
+        )
+        kept = "; the file already there is unchanged" if path.is_file() else ""
+        raise CheckpointError(
+            f"could not write checkpoint {path}: {reason}{kept} (nothing half-written is left)"
+        ) from error
     return path
+
+
+class _RecordingWriter:
+    """A binary file's ``write``/``flush`` for ``torch.save``, keeping the first OSError."""
+
+    def __init__(self, handle: Any) -> None:
+        self.handle = handle
+        self.error: OSError | None = None
+
+    def write(self, data: Any) -> int:
+        try:
+            return self.handle.write(data)
+        except OSError as error:
+            if self.error is None:
+                self.error = error
+            raise
+
+    def flush(self) -> None:
+        self.handle.flush()
 
 
 def verify_checkpoint(path: str | os.PathLike[str]) -> str | None:
