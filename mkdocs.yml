@@ -82,10 +82,10 @@ nav:
       - Benchmarks: benchmarks.md
       # --- pages from other branches: the lead adds them here after merging (mkdocs --strict
       # fails on a nav entry whose file is missing, so they cannot be listed in advance) ---
-      # - Registry and plugins: plugins.md
+      - Registry and plugins: plugins.md
       # - Export: export.md
       # - DenseFusion adapter: adapters.md
-      # - PVN3D adapter: pvn3d.md
+      - PVN3D adapter: pvn3d.md
       # - Studies: studies.md
   - API reference:
       - api/index.md
@@ -101,9 +101,9 @@ nav:
       - prgcn_modules.errors: api/errors.md
       - prgcn_modules.io: api/io.md
       # --- API pages of modules from other branches, added after merging ---
-      # - prgcn_modules.registry: api/registry.md
-      # - prgcn_modules.hookspecs: api/hookspecs.md
-      # - prgcn_modules.plugins: api/plugins.md
-      # - prgcn_modules.testing: api/testing.md
+      - prgcn_modules.registry: api/registry.md
+      - prgcn_modules.hookspecs: api/hookspecs.md
+      - prgcn_modules.plugins: api/plugins.md
+      - prgcn_modules.testing: api/testing.md
       # - prgcn_modules.adapters: api/adapters.md
       # - prgcn_modules.integrations: api/integrations.md

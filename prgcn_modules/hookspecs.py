@@ -38,10 +38,13 @@ __all__ = [
 
 #: The pluggy project name, also the entry-point group and the marker name.
 PROJECT_NAME = "prgcn_modules"
+"""The pluggy project name, also the entry-point group and (with ``prgcn_``) the hook prefix."""
 
 hookspec = pluggy.HookspecMarker(PROJECT_NAME)
-#: Marks a plugin's hook implementation: ``@hookimpl def prgcn_register_modules(registry)``.
+"""Marks a hook specification of this project (used in this module only)."""
+
 hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
+"""Marks a plugin's hook implementation: ``@hookimpl def prgcn_register_modules(registry)``."""
 
 
 @hookspec

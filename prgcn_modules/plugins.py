@@ -51,8 +51,9 @@ __all__ = [
 
 #: The entry-point group plugins are found through (the pluggy project name).
 ENTRY_POINT_GROUP = PROJECT_NAME
-#: Set to ``1`` to load no entry-point plugin (the built-ins still load).
+"""The entry-point group plugins declare (``[project.entry-points.prgcn_modules]``)."""
 DISABLE_AUTOLOAD_ENV = "PRGCN_DISABLE_PLUGIN_AUTOLOAD"
+"""Set to ``1`` to load no entry-point plugin (the built-ins still load)."""
 BUILTIN_NAME = "builtin"
 BUILTIN_VALUE = "prgcn_modules.plugins:BUILTIN_PLUGIN"
 
@@ -134,8 +135,8 @@ class BuiltinPlugin:
         registry.register_module("synthetic", module=generate_dataset)
 
 
-#: The built-in plugin object (also declared as the ``builtin`` entry point).
 BUILTIN_PLUGIN = BuiltinPlugin()
+"""The built-in plugin object (also declared as the ``builtin`` entry point)."""
 
 
 class _State:
@@ -411,3 +412,4 @@ PLUGINS_COMMAND = (
     _configure_plugins,
     _run_plugins,
 )
+"""The ``prgcn plugins`` subcommand: (name, help, configure, run)."""

@@ -61,6 +61,7 @@ __all__ = [
 
 #: The registry kinds, in the order plugins fill them.
 KINDS = ("modules", "models", "adapters", "datasets")
+"""The four kinds of registry: modules, models (``model.type``), adapters, datasets."""
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+\-]*$")
 
@@ -285,9 +286,13 @@ class Registry:
 
 
 MODULES = Registry("modules", autoload=True)
+"""The modules registry (``register_module`` / ``create_module`` / ``list_modules``)."""
 MODELS = Registry("models", autoload=True)
+"""The models registry: what a run config's ``model.type`` names."""
 ADAPTERS = Registry("adapters", autoload=True)
+"""The adapters registry: host wrappers (``attach`` functions)."""
 DATASETS = Registry("datasets", autoload=True)
+"""The datasets registry: readers and generators."""
 _REGISTRIES = {"modules": MODULES, "models": MODELS, "adapters": ADAPTERS, "datasets": DATASETS}
 
 

@@ -49,10 +49,10 @@ __all__ = [
     "three_interpolate_naive",
 ]
 
-#: Most centre-to-point distances the ball query holds at once (a (B, chunk, N) block).
 BALL_CHUNK_ELEMENTS = 1 << 22
-#: PointNet++'s ``eps`` in the inverse-distance weights ``1 / (d + eps)``.
+"""Most centre-to-point distances the ball query holds at once (a (B, chunk, N) block)."""
 THREE_NN_EPS = 1e-8
+"""PointNet++'s ``eps`` in the inverse-distance weights ``1 / (d + eps)``."""
 
 
 class BallQuery(NamedTuple):
