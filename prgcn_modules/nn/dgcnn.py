@@ -23,10 +23,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .._validation import check_positive_int
+from .._validation import check_positive_int, valid_mask, zero_padding
 from ..errors import InputError
 from ..ops import farthest_point_sample, gather_points, knn_graph
-from ..ops._common import valid_mask, zero_padding
 from .edgeconv import EdgeConv
 from .mmfgcn import PointMLP, check_fusion_inputs, normalise_xyz, valid_centroid
 

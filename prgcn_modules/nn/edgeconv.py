@@ -44,11 +44,13 @@ from .._validation import (
     check_positive_int,
     check_same_device,
     check_tensor,
+    checking_values,
     format_shape,
+    valid_mask,
+    zero_padding,
 )
 from ..errors import DTypeError, InputError, ShapeError
 from ..ops import knn_gather, knn_graph
-from ..ops._common import valid_mask, zero_padding
 
 __all__ = ["EdgeConv", "edge_conv_naive"]
 
@@ -162,7 +164,7 @@ class EdgeConv(nn.Module):
             if idx.dtype != torch.int64:
                 raise DTypeError(f"idx must be an int64 tensor; got {idx.dtype}")
             check_same_device(features=features, idx=idx)
-            if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= N):
+            if idx.numel() and checking_values() and (int(idx.min()) < 0 or int(idx.max()) >= N):
                 raise InputError(
                     f"idx must lie in [0, {N}); got values in [{int(idx.min())}, {int(idx.max())}]"
                 )

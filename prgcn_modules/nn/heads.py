@@ -18,18 +18,21 @@ import torch
 from torch import nn
 
 from .._validation import (
+    capturing_graph,
     check_choice,
     check_features,
     check_lengths,
+    check_obj_index,
     check_points,
     check_positive_int,
     check_same_device,
     check_tensor,
     format_shape,
+    valid_mask,
+    zero_padding,
 )
-from ..errors import DeviceError, DTypeError, InputError, ShapeError
+from ..errors import InputError, ShapeError
 from ..ops import quaternion_to_matrix
-from ..ops._common import valid_mask, zero_padding
 
 __all__ = ["PoseHead", "PoseHeadOutput", "BestPose", "select_best", "check_obj_index"]
 
@@ -58,26 +61,6 @@ class BestPose(NamedTuple):
     rotation: torch.Tensor
     translation: torch.Tensor
     index: torch.Tensor
-
-
-def check_obj_index(obj_index: object, *, batch: int, num_objects: int, device) -> torch.Tensor:
-    """Check a ``(B,)`` int64 tensor of 0-based object classes in ``[0, num_objects)``."""
-    tensor = check_tensor(obj_index, "obj_index")
-    if tensor.ndim != 1 or tensor.shape[0] != batch:
-        raise ShapeError(
-            f"obj_index must have shape ({batch},); got {format_shape(tensor.shape)}"
-            + (": flatten it (obj_index.view(-1))" if tensor.numel() == batch else "")
-        )
-    if tensor.is_floating_point() or tensor.is_complex() or tensor.dtype == torch.bool:
-        raise DTypeError(f"obj_index must be an integer tensor; got {tensor.dtype}")
-    if tensor.device != torch.device(device):
-        raise DeviceError(f"obj_index is on {tensor.device} but the points are on {device}")
-    if batch and (int(tensor.min()) < 0 or int(tensor.max()) >= num_objects):
-        raise InputError(
-            f"obj_index must lie in [0, {num_objects}) (0-based classes); got values in "
-            f"[{int(tensor.min())}, {int(tensor.max())}]"
-        )
-    return tensor.to(torch.int64)
 
 
 class _ClassHead(nn.Module):
@@ -236,7 +219,7 @@ def select_best(
     lengths = check_lengths(lengths, "lengths", batch=B, max_len=N, device=confidence.device)
     scores = confidence
     if lengths is not None:
-        if B and int(lengths.min()) < 1:
+        if B and not capturing_graph() and int(lengths.min()) < 1:
             raise InputError(
                 f"lengths must be >= 1 for select_best; got a minimum of {int(lengths.min())}"
             )

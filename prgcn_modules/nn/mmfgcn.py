@@ -39,15 +39,17 @@ from .._validation import (
     check_choice,
     check_features,
     check_finite,
+    check_finite_valid,
     check_lengths,
     check_points,
     check_positive_int,
     check_same_device,
     format_shape,
+    valid_mask,
+    zero_padding,
 )
 from ..errors import InputError, ShapeError
 from ..ops import farthest_point_sample, gather_points, knn_graph, knn_points
-from ..ops._common import check_finite_valid, valid_mask, zero_padding
 from .edgeconv import EdgeConv
 
 __all__ = ["MMFGCN", "PointMLP", "normalise_xyz", "valid_centroid", "FUSIONS"]

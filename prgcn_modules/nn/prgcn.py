@@ -42,19 +42,23 @@ from torch import nn
 
 from .._validation import (
     check_choice,
+    check_finite_valid,
     check_lengths,
+    check_obj_index,
+    check_pixel_index,
     check_points,
     check_positive_int,
     check_same_device,
     check_tensor,
     format_shape,
+    inputs_checked,
+    valid_mask,
 )
 from ..errors import ConfigError, DTypeError, InputError, ShapeError
 from ..losses import POSE_FORMS, PRNLoss, adversarial_losses, pose_loss
 from ..losses import prn_loss as _prn_loss
-from ..ops._common import check_finite_valid, valid_mask
 from .dgcnn import DGCNN
-from .heads import PoseHead, check_obj_index, select_best
+from .heads import PoseHead, select_best
 from .mmfgcn import FUSIONS, MMFGCN
 from .prn import PRN, PointDiscriminator, PRNOutput
 from .texture import TextureEncoder
@@ -325,15 +329,21 @@ class PRGCN(nn.Module):
         rgb_crop, choose, points, obj_index, lengths, crop_sizes = self._check_inputs(
             rgb_crop, choose, points, obj_index, lengths, crop_sizes
         )
-        rgb_features = self.texture_features(rgb_crop, choose, crop_sizes=crop_sizes).to(
-            points.dtype
-        )  # (B, N, C_rgb)
-        refined = self.prn(points, lengths=lengths) if self.prn is not None else None
-        fused = self.fusion(
-            points, rgb_features, None if refined is None else refined.fine, lengths=lengths
-        )  # (B, N, d)
-        per_point = self.head(fused, points, obj_index, lengths=lengths)
-        best = select_best(*per_point, lengths)
+        # The values of the inputs were checked once, above: the layers skip their own value
+        # checks of the same tensors (see prgcn_modules._validation).
+        with inputs_checked():
+            rgb_features = self.texture_features(rgb_crop, choose, crop_sizes=crop_sizes).to(
+                points.dtype
+            )  # (B, N, C_rgb)
+        B, N, _ = points.shape
+        check_finite_valid(rgb_features, valid_mask(lengths, B, N, points.device), "rgb_features")
+        with inputs_checked():
+            refined = self.prn(points, lengths=lengths) if self.prn is not None else None
+            fused = self.fusion(
+                points, rgb_features, None if refined is None else refined.fine, lengths=lengths
+            )  # (B, N, d)
+            per_point = self.head(fused, points, obj_index, lengths=lengths)
+            best = select_best(*per_point, lengths)
         return PRGCNOutput(
             best.rotation,
             best.translation,
@@ -371,14 +381,7 @@ class PRGCN(nn.Module):
         if choose.dtype != torch.int64:
             raise DTypeError(f"choose must be an int64 tensor; got {choose.dtype}")
         check_same_device(points=points, rgb_crop=rgb_crop, choose=choose)
-        pixels = rgb_crop.shape[-2] * rgb_crop.shape[-1]
-        if choose.numel():
-            low, high = (int(v) for v in torch.aminmax(choose))
-            if low < 0 or high >= pixels:
-                raise InputError(
-                    f"choose must index the flattened {rgb_crop.shape[-2]}×{rgb_crop.shape[-1]} "
-                    f"crop, i.e. lie in [0, {pixels - 1}]; got values in [{low}, {high}]"
-                )
+        check_pixel_index(choose, rgb_crop.shape[-2], rgb_crop.shape[-1])
         obj_index = check_obj_index(
             obj_index, batch=B, num_objects=self.config.num_objects, device=points.device
         )

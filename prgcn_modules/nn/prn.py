@@ -62,15 +62,17 @@ import torch
 from torch import nn
 
 from .._validation import (
+    capturing_graph,
     check_choice,
+    check_finite_valid,
     check_lengths,
     check_points,
     check_positive_int,
     format_shape,
+    valid_mask,
 )
 from ..errors import DeviceError, DTypeError, InputError, ShapeError
 from ..ops import farthest_point_sample, gather_points
-from ..ops._common import check_finite_valid, valid_mask
 
 __all__ = [
     "PRNConfig",
@@ -346,7 +348,7 @@ class PRN(nn.Module):
                 f"with num_points={self.num_points}); got {format_shape(points.shape)}"
             )
         lengths = check_lengths(lengths, "lengths", batch=B, max_len=N, device=points.device)
-        if lengths is not None and B and int(lengths.min()) < 1:
+        if lengths is not None and B and not capturing_graph() and int(lengths.min()) < 1:
             raise InputError(
                 f"lengths must be >= 1 (a cloud needs a valid point); got {int(lengths.min())}"
             )
@@ -490,7 +492,7 @@ class PointDiscriminator(nn.Module):
                 f"points must hold at least one point; got {format_shape(points.shape)}"
             )
         lengths = check_lengths(lengths, "lengths", batch=B, max_len=M, device=points.device)
-        if lengths is not None and B and int(lengths.min()) < 1:
+        if lengths is not None and B and not capturing_graph() and int(lengths.min()) < 1:
             raise InputError(f"lengths must be >= 1; got {int(lengths.min())}")
         _check_module_match(points, self, "PointDiscriminator")
         valid = valid_mask(lengths, B, M, points.device)

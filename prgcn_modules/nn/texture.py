@@ -47,7 +47,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .._validation import check_choice, check_positive_int, check_tensor, format_shape
+from .._validation import (
+    check_choice,
+    check_pixel_index,
+    check_positive_int,
+    check_tensor,
+    format_shape,
+)
 from ..errors import DTypeError, InputError, ShapeError
 from .resnet import ResNet18Backbone
 
@@ -319,13 +325,7 @@ class TextureEncoder(nn.Module):
             )
         if choose.is_floating_point() or choose.is_complex() or choose.dtype == torch.bool:
             raise DTypeError(f"choose must be an int64 tensor; got {choose.dtype}")
-        if choose.numel():
-            low, high = (int(v) for v in torch.aminmax(choose))
-            if low < 0 or high >= height * width:
-                raise InputError(
-                    f"choose must index the flattened {height}×{width} crop, i.e. lie in "
-                    f"[0, {height * width - 1}]; got values in [{low}, {high}]"
-                )
+        check_pixel_index(choose, height, width)
         return choose.long()
 
     # ------------------------------------------------------------------ compute

@@ -7,9 +7,14 @@ from __future__ import annotations
 
 import torch
 
-from .._validation import check_lengths, check_same_device, format_shape
+from .._validation import (
+    capturing_graph,
+    check_cloud,
+    check_lengths,
+    check_same_device,
+    format_shape,
+)
 from ..errors import DTypeError, InputError, ShapeError
-from ._common import check_cloud
 from .knn import knn_points
 
 __all__ = ["chamfer_distance", "chamfer_distance_naive"]
@@ -34,7 +39,8 @@ def _check_chamfer(p, q, p_lengths, q_lengths):
         q_lengths, "q_lengths", batch=batch, max_len=q.shape[1], device=q.device
     )
     for name, cloud, lengths in (("p", p, p_lengths), ("q", q, q_lengths)):
-        smallest = cloud.shape[1] if lengths is None or batch == 0 else int(lengths.min())
+        read = lengths is not None and batch > 0 and not capturing_graph()
+        smallest = int(lengths.min()) if read else cloud.shape[1]
         if smallest < 1:
             raise InputError(
                 f"{name} must hold at least one valid point in every batch element (a mean over "

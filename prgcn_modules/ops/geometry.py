@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from .._validation import (
+    check_cloud,
     check_finite,
     check_floating,
     check_same_device,
@@ -31,7 +32,6 @@ from .._validation import (
     format_shape,
 )
 from ..errors import DTypeError, InputError, ShapeError
-from ._common import check_cloud
 
 __all__ = [
     "quaternion_to_matrix",

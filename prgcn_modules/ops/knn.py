@@ -45,23 +45,21 @@ import numpy as np
 import torch
 
 from .._validation import (
+    capturing_graph,
     check_choice,
+    check_cloud,
+    check_finite_valid,
+    check_index,
+    check_index_range,
     check_lengths,
     check_positive_int,
     check_same_device,
     check_tensor,
     format_shape,
-)
-from ..errors import DTypeError, InputError, ShapeError
-from ._common import (
-    capturing_graph,
-    check_cloud,
-    check_finite_valid,
-    check_index,
-    check_index_range,
     valid_mask,
     zero_padding,
 )
+from ..errors import DTypeError, InputError, ShapeError
 
 __all__ = [
     "KNN",
@@ -139,8 +137,8 @@ def _check_k(
 ) -> tuple[int, int]:
     """``k`` checked against the valid points; returns ``(k, neighbours available)``."""
     k = check_positive_int(k, "k")
-    if point_lengths is None or point_lengths.numel() == 0:
-        smallest = count
+    if point_lengths is None or point_lengths.numel() == 0 or capturing_graph():
+        smallest = count  # a captured graph cannot check k against the values of lengths
     else:
         smallest = int(point_lengths.min())
     available = smallest - 1 if exclude_self else smallest

@@ -10,9 +10,15 @@ import math
 import numpy as np
 import torch
 
-from .._validation import check_lengths, check_positive_int
+from .._validation import (
+    capturing_graph,
+    check_cloud,
+    check_finite_valid,
+    check_lengths,
+    check_positive_int,
+    valid_mask,
+)
 from ..errors import InputError
-from ._common import capturing_graph, check_cloud, check_finite_valid, valid_mask
 
 __all__ = ["farthest_point_sample", "farthest_point_sample_naive"]
 
@@ -22,7 +28,9 @@ def _check_sampling(points, n, lengths, start_index):
     batch, count, _ = points.shape
     lengths = check_lengths(lengths, "lengths", batch=batch, max_len=count, device=points.device)
     n = check_positive_int(n, "n")
-    smallest = count if lengths is None or batch == 0 else int(lengths.min())
+    smallest = (
+        count if lengths is None or batch == 0 or capturing_graph() else int(lengths.min())
+    )
     if n > smallest:
         raise InputError(
             f"n={n} is larger than the valid points available: the smallest valid cloud has "
