@@ -255,7 +255,8 @@ def _search_brute(
             points_sq = points_sq.masked_fill(~point_valid, math.inf)
         points_sq = points_sq[:, None, :]  # (B, 1, N)
         points_t = points_c.transpose(1, 2)  # (B, D, N)
-        per_row = batch * max(count, wanted * dim)
+        # A recorded graph sizes its chunks for B = 1: a dynamic batch size cannot fix them.
+        per_row = (1 if capturing_graph() else batch) * max(count, wanted * dim)
         chunk = max(1, BRUTE_CHUNK_ELEMENTS // max(1, per_row))
         out_dists = query.new_empty(batch, num_query, k)
         out_idx = torch.empty(batch, num_query, k, dtype=torch.int64, device=query.device)
@@ -282,6 +283,12 @@ def _smallest_k(dist: torch.Tensor, k: int) -> torch.Tensor:
     could change with the padded size N)."""
     values, chosen = dist.topk(k, dim=-1, largest=False, sorted=False)
     kth = values.amax(dim=-1, keepdim=True)  # (B, c, 1)
+    if capturing_graph():
+        # A recorded graph cannot branch on values: every row takes the tie-breaking route
+        # (the same neighbour set where nothing is tied; the order is fixed by _row_order).
+        columns = torch.arange(dist.shape[-1], device=dist.device).expand_as(dist)
+        key = torch.where(dist < kth, -1, torch.where(dist == kth, columns, dist.shape[-1]))
+        return key.topk(k, dim=-1, largest=False, sorted=False).indices
     tied = (dist <= kth).sum(-1) > k  # (B, c): more candidates than places at the k-th value
     if bool(tied.any()):
         rows = dist[tied]  # (R, N)
@@ -319,6 +326,13 @@ def _row_order(
     if dists.shape[-1] == 1:
         return None
     with torch.no_grad():
+        if capturing_graph():
+            # No branch on values and no stable sort (ONNX has none): each entry's rank in
+            # (distance, index) order counts the entries before it; the indices of a row are
+            # distinct, so the ranks are too. (B, P, k, k) booleans: k is small.
+            d_i, d_j = dists[..., :, None], dists[..., None, :]
+            before = (d_j < d_i) | ((d_j == d_i) & (idx[..., None, :] < idx[..., :, None]))
+            return before.sum(-1).argsort(dim=-1)
         ascending = (dists[..., 1:] > dists[..., :-1]).all(-1)  # (B, P)
         if query_valid is not None:
             ascending |= ~query_valid
