@@ -209,8 +209,13 @@ def _check_inputs(model: nn.Module, inputs) -> dict[str, torch.Tensor]:
     if inputs is None:
         return example_inputs(model)
     if not isinstance(inputs, Mapping):
-        names = input_names(model)
         inputs = tuple(inputs)
+        names = input_names(model)
+        variadic = any(
+            p.kind == p.VAR_POSITIONAL for p in inspect.signature(model.forward).parameters.values()
+        )
+        if variadic and not names:
+            names = tuple(f"input_{i}" for i in range(len(inputs)))
         if len(inputs) != len(names):
             raise InputError(
                 f"inputs must hold {len(names)} tensor(s) ({', '.join(names)}) for "

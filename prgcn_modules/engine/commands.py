@@ -1,4 +1,5 @@
-"""The engine's ``prgcn`` subcommands: ``train``, ``eval``, ``infer``, ``demo``, ``bench``.
+"""The engine's ``prgcn`` subcommands: ``train``, ``eval``, ``infer``, ``demo``, ``bench``,
+``export``.
 
 :data:`ENGINE_COMMANDS` lists them as ``(name, help, configure, run)``; ``prgcn_modules.cli``
 turns each into one of its subcommands, like the data commands: ``configure`` adds the
@@ -380,6 +381,61 @@ def _run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- export --------------------------------------------------------------------------------------
+
+
+def _configure_export(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "run",
+        type=Path,
+        metavar="RUN",
+        help="a trained model: a run folder, OUT/model.pt or a checkpoint file",
+    )
+    parser.add_argument(
+        "--format",
+        choices=("pt2", "onnx"),
+        default="onnx",
+        help="pt2: a torch.export program (torch.export.load); onnx: an ONNX file for "
+        "onnxruntime (needs the 'export' extra). Default onnx",
+    )
+    parser.add_argument(
+        "--output",
+        "-o",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the file to write (default model.pt2 / model.onnx beside the weights)",
+    )
+    parser.add_argument(
+        "--crop-size",
+        type=int,
+        nargs=2,
+        default=(64, 64),
+        metavar=("H", "W"),
+        help="the RGB crop size the exported model takes (static; default 64 64)",
+    )
+    parser.add_argument(
+        "--static-batch",
+        action="store_true",
+        help="record the batch size of the example (2) instead of a dynamic batch",
+    )
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from ..export import export_run
+
+    result = export_run(
+        args.run,
+        format=args.format,
+        output=args.output,
+        crop_size=tuple(args.crop_size),
+        dynamic_batch=not args.static_batch,
+    )
+    print(f"wrote {result.path} ({result.format}, exported in {result.seconds:.1f} s)")
+    print(result.signature.format())
+    return 0
+
+
 ENGINE_COMMANDS = (
     (
         "train",
@@ -410,5 +466,11 @@ ENGINE_COMMANDS = (
         "training throughput (samples/s at batch 32) and where the time goes",
         _configure_bench,
         _run_bench,
+    ),
+    (
+        "export",
+        "export a trained model to a torch.export program (.pt2) or ONNX, print its signature",
+        _configure_export,
+        _run_export,
     ),
 )

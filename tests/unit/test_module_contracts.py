@@ -1,21 +1,22 @@
-"""The contract every public module keeps, tested once for all of them (timm-style).
+"""The contract every public module keeps, tested once for all of them (timm-style), through
+the helper plugin authors use: :func:`prgcn_modules.testing.assert_module_contract`.
 
 For each module: forward; backward with every parameter receiving a gradient; ``state_dict``
-round trip; it follows its inputs' dtype (float64); eval-mode ``torch.jit.trace`` matches eager,
-also on a second input of the same shape.
+round trip; it follows its inputs' dtype (float64); a sample's output does not depend on its
+batch-mates; eval-mode ``torch.export`` matches eager on a second input of the same shape.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib
-import warnings
 from collections.abc import Callable
 
 import pytest
 import torch
 
 from prgcn_modules import nn as pnn
+from prgcn_modules.testing import CONTRACT_CHECKS, assert_module_contract
 
 
 @dataclasses.dataclass
@@ -23,8 +24,8 @@ class Case:
     name: str
     build: Callable[[], torch.nn.Module]
     inputs: Callable[[int], tuple]  # seed -> inputs (floating ones float32)
-    call: Callable[..., tuple]  # (module, *inputs) -> tuple of tensors
-    loss: Callable[..., torch.Tensor] | None = None  # (module, outputs, inputs) -> scalar
+    call: Callable[..., object]  # (module, *inputs) -> the module's output
+    loss: Callable[..., torch.Tensor] | None = None  # (module, output, inputs) -> scalar
 
 
 def _gen(seed: int) -> torch.Generator:
@@ -46,20 +47,11 @@ def _prgcn_inputs(seed):
 
 
 def _prgcn_call(model, rgb, choose, points, obj_index):
-    out = model(rgb, choose, points, obj_index)
-    return (
-        out.rotation,
-        out.translation,
-        out.point_quaternions,
-        out.point_translations,
-        out.confidence,
-        *out.refined,
-    )
+    return model(rgb, choose, points, obj_index)
 
 
-def _prgcn_loss(model, outputs, inputs):
+def _prgcn_loss(model, out, inputs):
     rgb, choose, points, obj_index = inputs
-    out = pnn.PRGCNOutput(*outputs[:5], pnn.PRNOutput(*outputs[5:]))
     model_points = torch.randn(2, 30, 3, generator=_gen(7), dtype=points.dtype) * 0.03
     batch = {
         "model_points": model_points,
@@ -76,7 +68,7 @@ CASES = [
         "EdgeConv",
         lambda: pnn.EdgeConv(5, 8, k=4),
         lambda s: (torch.randn(2, 12, 5, generator=_gen(s)), _cloud(s, 2, 12)),
-        lambda m, f, p: (m(f, points=p),),
+        lambda m, f, p: m(f, points=p),
     ),
     Case(
         "MMFGCN",
@@ -88,7 +80,7 @@ CASES = [
             torch.randn(2, 16, 8, generator=_gen(s)),
             _cloud(s + 1, 2, 24),
         ),
-        lambda m, p, f, r: (m(p, f, r),),
+        lambda m, p, f, r: m(p, f, r),
     ),
     Case(
         "DGCNN",
@@ -98,7 +90,7 @@ CASES = [
             torch.randn(2, 16, 8, generator=_gen(s)),
             _cloud(s + 1, 2, 24),
         ),
-        lambda m, p, f, r: (m(p, f, r),),
+        lambda m, p, f, r: m(p, f, r),
     ),
     Case(
         "PoseHead",
@@ -108,7 +100,7 @@ CASES = [
             _cloud(s, 2, 16),
             torch.tensor([0, 2]),
         ),
-        lambda m, f, p, o: tuple(m(f, p, o)),
+        lambda m, f, p, o: m(f, p, o),
         # both elements' classes are used, so the shared rows of every last layer get gradients
     ),
     Case(
@@ -124,19 +116,19 @@ CASES = [
             fine_hidden=(16, 16),
         ),
         lambda s: (_cloud(s, 2, 16),),
-        lambda m, p: tuple(m(p)),
+        lambda m, p: m(p),
     ),
     Case(
         "PointDiscriminator",
         lambda: pnn.PointDiscriminator(point_channels=(8, 16), fc_channels=(8,)),
         lambda s: (_cloud(s, 2, 20),),
-        lambda m, p: (m(p),),
+        lambda m, p: m(p),
     ),
     Case(
         "TextureEncoder",
         lambda: pnn.TextureEncoder(),
         lambda s: (torch.rand(2, 3, 32, 32, generator=_gen(s)),),
-        lambda m, rgb: (m(rgb),),
+        lambda m, rgb: m(rgb),
     ),
     Case(
         "PRGCN",
@@ -149,22 +141,6 @@ CASES = [
 IDS = [case.name for case in CASES]
 
 
-def _build(case: Case, seed: int = 0) -> torch.nn.Module:
-    torch.manual_seed(seed)
-    return case.build()
-
-
-def _as(inputs: tuple, dtype: torch.dtype) -> tuple:
-    return tuple(x.to(dtype) if x.is_floating_point() else x for x in inputs)
-
-
-def _loss(case: Case, module, outputs, inputs) -> torch.Tensor:
-    if case.loss is not None:
-        return case.loss(module, outputs, inputs)
-    weights = [torch.randn(o.shape, generator=_gen(3), dtype=o.dtype) for o in outputs]
-    return sum((o * w).sum() for o, w in zip(outputs, weights, strict=True))
-
-
 def test_every_public_module_is_covered():
     assert {case.name for case in CASES} == {
         name
@@ -175,61 +151,16 @@ def test_every_public_module_is_covered():
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES, ids=IDS)
-def test_forward_backward_every_parameter_gets_a_gradient(case):
-    module = _build(case).train()
-    inputs = case.inputs(0)
-    outputs = case.call(module, *inputs)
-    assert all(torch.isfinite(o).all() for o in outputs)
-    _loss(case, module, outputs, inputs).backward()
-    missing = [
-        n
-        for n, p in module.named_parameters()
-        if p.grad is None or not bool(p.grad.abs().sum() > 0)
-    ]
-    assert missing == []
-
-
-@pytest.mark.parametrize("case", CASES, ids=IDS)
-def test_state_dict_round_trip(case):
-    module = _build(case, seed=0).eval()
-    clone = _build(case, seed=1).eval()
-    clone.load_state_dict(module.state_dict())
-    inputs = case.inputs(0)
-    with torch.no_grad():
-        for got, want in zip(case.call(clone, *inputs), case.call(module, *inputs), strict=True):
-            torch.testing.assert_close(got, want)
-
-
-@pytest.mark.parametrize("case", CASES, ids=IDS)
-def test_follows_float64(case):
-    module = _build(case).double().eval()
-    with torch.no_grad():
-        outputs = case.call(module, *_as(case.inputs(0), torch.float64))
-    assert all(o.dtype == torch.float64 for o in outputs if o.is_floating_point())
-
-
-@pytest.mark.parametrize("case", CASES, ids=IDS)
-def test_eval_mode_trace_matches_eager(case):
-    module = _build(case).eval()
-
-    class Flat(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.module = module
-
-        def forward(self, *inputs):
-            return case.call(self.module, *inputs)
-
-    flat = Flat().eval()
-    inputs = case.inputs(0)
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # input checks become constants
-        traced = torch.jit.trace(flat, inputs, check_trace=False)
-        for seed in (0, 5):
-            fresh = case.inputs(seed)
-            for got, want in zip(traced(*fresh), flat(*fresh), strict=True):
-                torch.testing.assert_close(got, want)
+def test_module_keeps_the_contract(case):
+    """forward, every parameter's gradient, state_dict round trip, float64, batch
+    independence and eval-mode torch.export equal to eager on a second input."""
+    report = assert_module_contract(
+        case.build, case.inputs, call=case.call, loss=case.loss, seed=0
+    )
+    assert report.checks == CONTRACT_CHECKS
+    assert report.module == case.name
 
 
 @pytest.mark.parametrize("module_name", ["prgcn_modules", "prgcn_modules.nn"])
