@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install --quiet -e '.[dev,render,viz]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,render,viz,export]'
 	touch $(STAMP)
 
 lint: $(STAMP)

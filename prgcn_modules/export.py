@@ -295,12 +295,18 @@ def export_onnx(
     inputs: Mapping[str, torch.Tensor] | Sequence[torch.Tensor] | None = None,
     *,
     dynamic_batch: bool = True,
+    program: torch.export.ExportedProgram | None = None,
 ):
     """``torch.onnx.export(..., dynamo=True)`` of :func:`export_program`'s program: a
-    :class:`torch.onnx.ONNXProgram` with the inputs and outputs named as there (opset 18)."""
+    :class:`torch.onnx.ONNXProgram` with the inputs and outputs named as there (opset 18).
+
+    ``program``: an :func:`export_program` of the same model and inputs to convert, instead
+    of recording it again (recording is most of the time of an export).
+    """
     _require("onnx", "onnxscript")
     inputs = _check_inputs(model, inputs)
-    program = export_program(model, inputs, dynamic_batch=dynamic_batch)
+    if program is None:
+        program = export_program(model, inputs, dynamic_batch=dynamic_batch)
     return torch.onnx.export(
         program,
         tuple(inputs.values()),
@@ -347,6 +353,7 @@ def save_export(
     format: str | None = None,
     inputs: Mapping[str, torch.Tensor] | Sequence[torch.Tensor] | None = None,
     dynamic_batch: bool = True,
+    program: torch.export.ExportedProgram | None = None,
 ) -> ExportResult:
     """Export ``model`` and write it to ``path`` atomically (a reader never sees half a file).
 
@@ -354,6 +361,8 @@ def save_export(
         path: the file; its folder is created. ``format`` defaults to its suffix.
         format: ``"pt2"`` (``torch.export.save``) or ``"onnx"`` (weights inside the file).
         inputs, dynamic_batch: as in :func:`export_program`.
+        program: an :func:`export_program` of the same model, inputs and ``dynamic_batch`` to
+            write instead of recording again (one recording for both formats).
 
     Returns:
         :class:`ExportResult` ``(path, format, signature, seconds)``.
@@ -367,13 +376,16 @@ def save_export(
     path.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     if format == "pt2":
-        program = export_program(model, inputs, dynamic_batch=dynamic_batch)
+        if program is None:
+            program = export_program(model, inputs, dynamic_batch=dynamic_batch)
         seconds = time.perf_counter() - start
         names = {"inputs": list(inputs), "outputs": list(outputs)}
         with atomic_open(path, "wb") as handle:
             torch.export.save(program, handle, extra_files={SIGNATURE_FILE: json.dumps(names)})
     else:
-        onnx_program = export_onnx(model, inputs, dynamic_batch=dynamic_batch)
+        onnx_program = export_onnx(
+            model, inputs, dynamic_batch=dynamic_batch, program=program
+        )
         seconds = time.perf_counter() - start
         atomic_write_bytes(path, onnx_program.model_proto.SerializeToString())
     return ExportResult(path, format, signature, seconds)
