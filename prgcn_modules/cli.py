@@ -5,7 +5,7 @@ Subcommands::
     prgcn synth --out DIR --scenes N --seed S [...]     generate a synthetic BOP dataset
     prgcn render-depth INPUT_DIR OUTPUT_DIR [...]       complete a BOP dataset that lacks
                                                         depth and masks (e.g. real LM-O)
-    prgcn train | eval | infer | demo | bench           the engine's commands
+    prgcn train | eval | infer | demo | bench | export  the engine's commands
                                                         (prgcn_modules.engine.commands)
 
 Each subcommand is one :class:`Subcommand` in :data:`SUBCOMMANDS`: a function that adds its
