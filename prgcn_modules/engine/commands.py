@@ -386,7 +386,7 @@ def _run_bench(args: argparse.Namespace) -> int:
 
 def _configure_export(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "run",
+        "source",  # not "run": the parser's default "run" is the command's function
         type=Path,
         metavar="RUN",
         help="a trained model: a run folder, OUT/model.pt or a checkpoint file",
@@ -425,7 +425,7 @@ def _run_export(args: argparse.Namespace) -> int:
     from ..export import export_run
 
     result = export_run(
-        args.run,
+        args.source,
         format=args.format,
         output=args.output,
         crop_size=tuple(args.crop_size),
