@@ -44,6 +44,6 @@ def test_tutorial_blocks_run_in_order():
     assert namespace["pt2_diff"] <= 1e-6 and namespace["onnx_diff"] <= 1e-5
     assert "rotation (1, 3, 3)" in out
     assert namespace["status"] == 0
-    assert "wrote " in out and "model.onnx (onnx, exported in" in out
-    assert "['model.onnx', 'model.pt']" in out
+    assert "wrote " in out and "model.pt2 (pt2, exported in" in out
+    assert "['model.pt', 'model.pt2']" in out
     assert namespace["report"].checks[-1] == "export"
