@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from .._validation import (
+    capturing_graph,
     check_cloud,
     check_finite,
     check_floating,
@@ -90,7 +91,8 @@ def quaternion_to_matrix(quaternion: torch.Tensor) -> torch.Tensor:
     """
     quaternion = _check_quaternion(quaternion)
     norm = torch.linalg.vector_norm(quaternion, dim=-1, keepdim=True)
-    if quaternion.numel() and bool((norm <= torch.finfo(quaternion.dtype).tiny).any()):
+    tiny = torch.finfo(quaternion.dtype).tiny
+    if quaternion.numel() and not capturing_graph() and bool((norm <= tiny).any()):
         bad = int((norm <= torch.finfo(quaternion.dtype).tiny).sum())
         raise InputError(
             f"quaternion contains {bad} zero quaternion(s): a rotation needs a non-zero norm"
