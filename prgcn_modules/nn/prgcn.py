@@ -42,12 +42,17 @@ from torch import nn
 
 from .._validation import (
     check_choice,
+    check_finite_valid,
     check_lengths,
+    check_obj_index,
+    check_pixel_index,
     check_points,
     check_positive_int,
     check_same_device,
     check_tensor,
     format_shape,
+    inputs_checked,
+    valid_mask,
 )
 from ..errors import ConfigError, DTypeError, InputError, ShapeError
 from ..losses import (
@@ -61,9 +66,8 @@ from ..losses import (
 )
 from ..losses import prn_loss as _prn_loss
 from ..ops import matrix_to_quaternion
-from ..ops._common import check_finite_valid, valid_mask
 from .dgcnn import DGCNN
-from .heads import CoordinateHead, CoordinateHeadOutput, PoseHead, check_obj_index, select_best
+from .heads import CoordinateHead, CoordinateHeadOutput, PoseHead, select_best
 from .mmfgcn import FUSIONS, MMFGCN
 from .prn import PRN, PointDiscriminator, PRNOutput
 from .texture import TextureEncoder, bilinear_sample_at
@@ -418,32 +422,36 @@ class PRGCN(nn.Module):
         rgb_crop, choose, points, obj_index, lengths, crop_sizes = self._check_inputs(
             rgb_crop, choose, points, obj_index, lengths, crop_sizes
         )
-        rgb_features = self.texture_features(rgb_crop, choose, crop_sizes=crop_sizes).to(
-            points.dtype
-        )  # (B, N, C_rgb)
+        # The values of the inputs were checked once, above: the layers skip their own value
+        # checks of the same tensors (see prgcn_modules._validation).
+        with inputs_checked():
+            rgb_features = self.texture_features(rgb_crop, choose, crop_sizes=crop_sizes).to(
+                points.dtype
+            )  # (B, N, C_rgb)
+        B, N, _ = points.shape
+        check_finite_valid(rgb_features, valid_mask(lengths, B, N, points.device), "rgb_features")
         if self.config.point_colour:  # the chosen pixels' own colours, centred: (B, N, 3)
-            B, N, _ = points.shape
             flat = rgb_crop.reshape(B, 3, -1)
             colour = flat.gather(2, choose[:, None, :].expand(B, 3, N)).transpose(1, 2)
             rgb_features = torch.cat([rgb_features, colour.to(points.dtype) - 0.5], dim=-1)
-        refined = self.prn(points, lengths=lengths) if self.prn is not None else None
-        fused = self.fusion(
-            points, rgb_features, None if refined is None else refined.fine, lengths=lengths
-        )  # (B, N, d)
-        per_point = self.head(fused, points, obj_index, lengths=lengths)
-        if isinstance(per_point, CoordinateHeadOutput):
-            B, N, _ = points.shape
-            quaternion = matrix_to_quaternion(per_point.rotation)  # the fit, for every point
-            return PRGCNOutput(
-                per_point.rotation,
-                per_point.translation,
-                quaternion[:, None].expand(B, N, 4),
-                per_point.translation[:, None].expand(B, N, 3),
-                per_point.confidence,
-                refined,
-                per_point.coordinates,
-            )
-        best = select_best(*per_point, lengths)
+        with inputs_checked():
+            refined = self.prn(points, lengths=lengths) if self.prn is not None else None
+            fused = self.fusion(
+                points, rgb_features, None if refined is None else refined.fine, lengths=lengths
+            )  # (B, N, d)
+            per_point = self.head(fused, points, obj_index, lengths=lengths)
+            if isinstance(per_point, CoordinateHeadOutput):
+                quaternion = matrix_to_quaternion(per_point.rotation)  # the fit, every point
+                return PRGCNOutput(
+                    per_point.rotation,
+                    per_point.translation,
+                    quaternion[:, None].expand(B, N, 4),
+                    per_point.translation[:, None].expand(B, N, 3),
+                    per_point.confidence,
+                    refined,
+                    per_point.coordinates,
+                )
+            best = select_best(*per_point, lengths)
         return PRGCNOutput(
             best.rotation,
             best.translation,
@@ -481,14 +489,7 @@ class PRGCN(nn.Module):
         if choose.dtype != torch.int64:
             raise DTypeError(f"choose must be an int64 tensor; got {choose.dtype}")
         check_same_device(points=points, rgb_crop=rgb_crop, choose=choose)
-        pixels = rgb_crop.shape[-2] * rgb_crop.shape[-1]
-        if choose.numel():
-            low, high = (int(v) for v in torch.aminmax(choose))
-            if low < 0 or high >= pixels:
-                raise InputError(
-                    f"choose must index the flattened {rgb_crop.shape[-2]}×{rgb_crop.shape[-1]} "
-                    f"crop, i.e. lie in [0, {pixels - 1}]; got values in [{low}, {high}]"
-                )
+        check_pixel_index(choose, rgb_crop.shape[-2], rgb_crop.shape[-1])
         obj_index = check_obj_index(
             obj_index, batch=B, num_objects=self.config.num_objects, device=points.device
         )
