@@ -1116,6 +1116,9 @@ class DenseFusionPoseConfig:
     texture_up_channels: tuple[int, ...] = (256, 64, 64)
     texture_precision: str = "fp32"  # "bf16": autocast the texture encoder's convolutions
     num_refined: int = 512  # M refined points (paper: 512 Linemod / LM-O)
+    prn_latent_channels: int = 1024  # PRN's latent code v (PCN's global feature width)
+    prn_fc_channels: int = 1024  # PRN's decoder FC width (PCN)
+    prn_code_channels: int = 512  # PRN's middle / fine per-cloud codes
     k: int = 30  # MMF-GCN's kNN graph neighbours (paper)
     num_refined_samples: int = 100  # FPS samples of the refined cloud inside MMF-GCN (paper)
     fused_channels: tuple[int, ...] = (512, 512)  # MMF-GCN's T; d = last, projected to 1408
@@ -1188,7 +1191,10 @@ class DenseFusionPoseModel(nn.Module):
     Args (defaults in :class:`DenseFusionPoseConfig`, one line each):
         num_objects, num_points, variant, refine_iterations, texture_pyramid_channels,
         texture_psp_channels, texture_up_channels, texture_precision, num_refined, k,
-        num_refined_samples, fused_channels, code_channels, lam, beta, mu, w, pose_form.
+        num_refined_samples, prn_latent_channels, prn_fc_channels, prn_code_channels,
+        fused_channels, code_channels, lam, beta, mu, w, pose_form.
+        texture_encoder: optional replacement of the PSPNet-ResNet18 ``cnn`` (any module
+            ``(B, 3, H, W)`` in [0, 1] → ``(B, 32, H, W)``); not part of the config.
 
     Contract (:class:`prgcn_modules.engine.train.TrainableModel`):
         ``forward(rgb_crop, choose, points, obj_index, crop_sizes=None)`` on the collated
@@ -1201,7 +1207,14 @@ class DenseFusionPoseModel(nn.Module):
           points ``(B, N, 3)`` metres; obj_index ``(B,)`` int64; crop_sizes ``(B, 2)`` or None
     """
 
-    def __init__(self, num_objects: int, num_points: int = 100, **options: Any) -> None:
+    def __init__(
+        self,
+        num_objects: int,
+        num_points: int = 100,
+        *,
+        texture_encoder: nn.Module | None = None,
+        **options: Any,
+    ) -> None:
         super().__init__()
         fields = {f.name for f in dataclasses.fields(DenseFusionPoseConfig)}
         unknown = sorted(set(options) - fields)
@@ -1222,14 +1235,15 @@ class DenseFusionPoseModel(nn.Module):
                     f"{name} must be a non-negative loss weight; got {getattr(config, name)}"
                 )
         self.config = config
-        texture = TextureEncoder(
-            32,
-            pyramid_channels=config.texture_pyramid_channels,
-            psp_channels=config.texture_psp_channels,
-            up_channels=config.texture_up_channels,
-            precision=config.texture_precision,
-        )
-        host = DenseFusionNet(num_points, num_objects, texture_encoder=texture)
+        if texture_encoder is None:
+            texture_encoder = TextureEncoder(
+                32,
+                pyramid_channels=config.texture_pyramid_channels,
+                psp_channels=config.texture_psp_channels,
+                up_channels=config.texture_up_channels,
+                precision=config.texture_precision,
+            )
+        host = DenseFusionNet(num_points, num_objects, texture_encoder=texture_encoder)
         use_prn = config.variant in ("densefusion+prn", "densefusion+both")
         use_mmfgcn = config.variant in ("densefusion+mmfgcn", "densefusion+both")
         if use_prn and config.num_refined < config.num_refined_samples and use_mmfgcn:
@@ -1238,7 +1252,17 @@ class DenseFusionPoseModel(nn.Module):
                 f"{config.num_refined}, num_refined_samples={config.num_refined_samples}"
             )
         if use_prn or use_mmfgcn:
-            prn = PRN(num_points, config.num_refined) if use_prn else None
+            prn = (
+                PRN(
+                    num_points,
+                    config.num_refined,
+                    latent_channels=config.prn_latent_channels,
+                    fc_channels=config.prn_fc_channels,
+                    code_channels=config.prn_code_channels,
+                )
+                if use_prn
+                else None
+            )
             mmfgcn = (
                 MMFGCN(
                     32,
@@ -1267,13 +1291,14 @@ class DenseFusionPoseModel(nn.Module):
         )
 
     @classmethod
-    def from_config(cls, config: DenseFusionPoseConfig) -> DenseFusionPoseModel:
+    def from_config(cls, config: DenseFusionPoseConfig, **overrides: Any) -> DenseFusionPoseModel:
+        """Build from a :class:`DenseFusionPoseConfig` (``overrides``: ``texture_encoder=``)."""
         if not isinstance(config, DenseFusionPoseConfig):
             raise ConfigError(
                 f"config must be a DenseFusionPoseConfig; got {type(config).__name__}"
             )
         values = dataclasses.asdict(config)
-        return cls(values.pop("num_objects"), values.pop("num_points"), **values)
+        return cls(values.pop("num_objects"), values.pop("num_points"), **values, **overrides)
 
     @property
     def host(self) -> DenseFusionNet:

@@ -23,6 +23,9 @@ TINY = dict(
     fused_channels=(16,),
     code_channels=(8, 16),
 )
+#: Smaller still, for the Trainer runs: PRN's wide layers narrowed (the texture encoder is
+#: replaced by df_host.StandInPSP there).
+TRAIN_TINY = dict(TINY, prn_latent_channels=32, prn_fc_channels=32, prn_code_channels=16)
 SIZES = [(24, 32), (16, 24), (24, 16)]  # crop (h, w) per sample index % 3
 
 
