@@ -83,8 +83,8 @@ nav:
       # --- pages from other branches: the lead adds them here after merging (mkdocs --strict
       # fails on a nav entry whose file is missing, so they cannot be listed in advance) ---
       - Registry and plugins: plugins.md
-      # - Export: export.md
-      # - DenseFusion adapter: adapters.md
+      - Export: export.md
+      - DenseFusion adapter: adapters.md
       - PVN3D adapter: pvn3d.md
       # - Studies: studies.md
   - API reference:

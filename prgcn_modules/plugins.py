@@ -114,16 +114,20 @@ class BuiltinPlugin:
 
     @hookimpl
     def prgcn_register_models(self, registry):
-        from .engine.build import build_dgcnn_baseline, build_prgcn
+        from .adapters.densefusion import VARIANTS
+        from .engine.build import build_dgcnn_baseline, build_prgcn, densefusion_factory
 
         registry.register_module("prgcn", module=build_prgcn)
         registry.register_module("dgcnn-baseline", module=build_dgcnn_baseline)
+        for variant in VARIANTS:  # the DenseFusion-style host and its Table 4 variants
+            registry.register_module(variant, module=densefusion_factory(variant))
 
     @hookimpl
     def prgcn_register_adapters(self, registry):
         # The built-in adapters: each name builds the wrapped host (``attach(host, ...)``).
-        from .adapters import pvn3d
+        from .adapters import densefusion, pvn3d
 
+        registry.register_module("densefusion", module=densefusion.attach)
         registry.register_module("pvn3d", module=pvn3d.attach)
 
     @hookimpl

@@ -51,6 +51,7 @@ __all__ = [
     "model_type",
     "build_prgcn",
     "build_dgcnn_baseline",
+    "densefusion_factory",
     "check_trainable_model",
     "build_model",
     "load_trained_model",
@@ -218,6 +219,25 @@ def build_dgcnn_baseline(**options: Any) -> torch.nn.Module:
             "without MMF-GCN); use model.type=prgcn for MMF-GCN"
         )
     return build_prgcn(**{**options, "use_mmfgcn": False})
+
+
+def densefusion_factory(variant: str):
+    """The factory of ``model.type: <variant>`` for the DenseFusion-style host and its PR-GCN
+    variants (``densefusion``, ``densefusion+prn``, ``densefusion+mmfgcn``,
+    ``densefusion+both``, the paper's Table 4): a
+    :class:`~prgcn_modules.adapters.densefusion.DenseFusionPoseModel` from
+    :class:`~prgcn_modules.adapters.densefusion.DenseFusionPoseConfig` fields."""
+
+    def build(**options: Any) -> torch.nn.Module:
+        from ..adapters.densefusion import DenseFusionPoseConfig, DenseFusionPoseModel
+
+        options = {**options, "variant": variant}
+        config = validate_section(DenseFusionPoseConfig, options, "model")
+        return DenseFusionPoseModel.from_config(config)
+
+    build.__name__ = build.__qualname__ = f"build_{variant.replace('+', '_')}"
+    build.__doc__ = f"``model.type: {variant}`` (see :func:`densefusion_factory`)."
+    return build
 
 
 def check_trainable_model(model: Any, *, name: str = "model", where: str = "") -> None:

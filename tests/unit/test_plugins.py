@@ -39,8 +39,15 @@ BUILTIN_NAMES = {
         "resnet18_backbone",
         "texture_encoder",
     ],
-    "models": ["dgcnn-baseline", "prgcn"],
-    "adapters": ["pvn3d"],
+    "models": [
+        "densefusion",
+        "densefusion+both",
+        "densefusion+mmfgcn",
+        "densefusion+prn",
+        "dgcnn-baseline",
+        "prgcn",
+    ],
+    "adapters": ["densefusion", "pvn3d"],
     "datasets": ["bop", "synthetic"],
 }
 
@@ -295,9 +302,10 @@ def test_prgcn_plugins_lists_plugins_and_names(capsys):
     out = capsys.readouterr().out
     assert out.startswith("plugins (entry-point group 'prgcn_modules', autoload on):\n")
     assert "  builtin  prgcn-modules" in out and "\n  runtime  run time  " in out
-    assert "\nadapters (2):\n" in out
+    assert "\nadapters (3):\n" in out
     assert f"\n  toy_adapter  runtime  {ToyAdapter.__module__}.ToyAdapter\n" in out
-    assert "\nmodels (2):\n  dgcnn-baseline  builtin  prgcn_modules.engine.build" in out
+    assert "\nmodels (6):\n  densefusion " in out
+    assert "builtin  prgcn_modules.engine.build.build_dgcnn_baseline\n" in out
     for kind in KINDS:
         for name in BUILTIN_NAMES[kind]:
             assert f"\n  {name} " in out

@@ -100,6 +100,29 @@ def test_prgcn_is_the_default_and_dgcnn_baseline_is_table_5s():
         )
 
 
+@pytest.mark.parametrize(
+    ("variant", "has_prn", "has_mmfgcn"),
+    [
+        ("densefusion", False, False),
+        ("densefusion+prn", True, False),
+        ("densefusion+mmfgcn", False, True),
+        ("densefusion+both", True, True),
+    ],
+)
+def test_the_densefusion_variants_are_model_types(variant, has_prn, has_mmfgcn):
+    from prgcn_modules.adapters.densefusion import DenseFusionPoseModel
+
+    sets = ["data.num_points=40", f"model.type={variant}", "model.refine_iterations=1"]
+    model = build_model(config(*sets), num_objects=3)
+    assert type(model) is DenseFusionPoseModel and model.config.variant == variant
+    assert model.config.num_objects == 3 and model.config.num_points == 40
+    assert (model.prn is not None) == has_prn
+    assert isinstance(getattr(model.net, "mmfgcn", None), MMFGCN) == has_mmfgcn
+    check_trainable_model(model)
+    with pytest.raises(ConfigError, match="model.num_refined_sample"):
+        build_model(config(*sets, "model.num_refined_sample=3"), num_objects=3)
+
+
 def test_prgcn_keys_keep_their_messages():
     with pytest.raises(ConfigError, match=r"unknown config key 'model.kk'; did you mean 'model.k'"):
         build_model(config("model.kk=3"), num_objects=3)
