@@ -105,5 +105,6 @@ nav:
       - prgcn_modules.hookspecs: api/hookspecs.md
       - prgcn_modules.plugins: api/plugins.md
       - prgcn_modules.testing: api/testing.md
+      - prgcn_modules.export: api/export.md
       # - prgcn_modules.adapters: api/adapters.md
       # - prgcn_modules.integrations: api/integrations.md

@@ -67,6 +67,7 @@ __all__ = [
 
 #: File formats of :func:`save_export`: ``pt2`` (``torch.export.save``) and ``onnx``.
 EXPORT_FORMATS = ("pt2", "onnx")
+"""The file formats of :func:`save_export` and ``prgcn export --format``."""
 ONNX_OPSET = 18  # the dynamo exporter's default in torch 2.13
 SIGNATURE_FILE = "prgcn_signature.json"  # input and output names, stored inside a .pt2
 

@@ -50,6 +50,7 @@ CONTRACT_CHECKS = (
     "batch_independence",
     "export",
 )
+"""The checks of :func:`assert_module_contract`, in the order they run."""
 
 Inputs = tuple[Any, ...]
 
