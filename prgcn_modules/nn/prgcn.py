@@ -144,7 +144,7 @@ class PRGCNLoss(NamedTuple):
     - adversarial: L_adv, the generator's adversarial term (0 without PRN)
     - distance: mean over the batch of the most confident hypothesis' distance e_i (metres;
       DenseFusion's ``dis``, for logging and refine-margin schedules), detached
-    - coordinates: the dense coordinate loss (metres, ``head="coordinates"``; else None)
+    - coordinates: the dense coordinate loss (metres; 0 without ``head="coordinates"``)
     """
 
     total: torch.Tensor
@@ -153,7 +153,7 @@ class PRGCNLoss(NamedTuple):
     chamfer: torch.Tensor
     adversarial: torch.Tensor
     distance: torch.Tensor
-    coordinates: torch.Tensor | None = None
+    coordinates: torch.Tensor
 
 
 class PRGCN(nn.Module):
@@ -547,7 +547,7 @@ class PRGCN(nn.Module):
                 prn_total, chamfer, adversarial = zero, zero, zero
             total = pose.loss + c.mu * prn_total
             distance = pose.best_distance.mean()
-        return PRGCNLoss(total, pose.loss, prn_total, chamfer, adversarial, distance)
+        return PRGCNLoss(total, pose.loss, prn_total, chamfer, adversarial, distance, zero)
 
     def _coordinate_loss(self, output, batch, model_points, target, dtype) -> PRGCNLoss:
         """``head="coordinates"``: ADD(-S) of the fitted pose + the dense coordinate loss."""

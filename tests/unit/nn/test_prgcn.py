@@ -350,10 +350,8 @@ def test_losses_take_bf16_autocast_outputs():
         inside_disc = model.discriminator_loss(low.refined, batch)
     outside = model.loss(low, batch)
     for got in (inside, outside):
-        assert got.coordinates is None  # the hypotheses head has no coordinate loss
+        assert float(got.coordinates) == 0.0  # the hypotheses head has no coordinate loss
         for name, value in got._asdict().items():
-            if name == "coordinates":
-                continue
             assert value.dtype == torch.float32, name
             torch.testing.assert_close(value, getattr(want, name), rtol=0, atol=0)
     torch.testing.assert_close(inside_prn.loss, want.prn, rtol=0, atol=0)
