@@ -56,7 +56,8 @@ def test_the_blocks_run_in_order_and_print_what_the_page_promises():
     lines = printed.getvalue().splitlines()
     assert lines[0] == "['point_discriminator', 'pose_head', 'prgcn', 'prn']"
     assert lines[1] == "torch.Size([2, 128, 3])"
-    assert lines[2] == "['dgcnn-baseline', 'prgcn']"
+    models = ["densefusion", "densefusion+both", "densefusion+mmfgcn", "densefusion+prn"]
+    assert lines[2] == str([*models, "dgcnn-baseline"])
     assert (
         lines[3].startswith("prgcn_modules.data.bop.BopDataset (")
         and "plugin 'builtin'" in lines[3]
@@ -66,5 +67,5 @@ def test_the_blocks_run_in_order_and_print_what_the_page_promises():
     assert lines[8] == "CentroidModel {'type': 'centroid', 'hidden': 4}"
     assert lines[9] == "its forward cannot be called as forward(rgb_crop, choose"
     assert lines[10] == "MMFGCN True"
-    assert lines[11] == "['dgcnn', 'edge_conv', 'edge_mlp', 'mmf_gcn']"
+    assert lines[11] == "['coordinate_head', 'dgcnn', 'edge_conv', 'edge_mlp']"
     assert lines[12:] == ["[[[2, 3]]]", "[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]"]
