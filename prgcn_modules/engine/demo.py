@@ -40,7 +40,7 @@ DEMO_CONFIG: dict[str, Any] = {
         "k": 16,  # graph neighbours (paper 30)
         "fused_channels": [256, 256],  # T widths (d = 256)
         "texture_size": 64,  # every crop resized to 64 x 64: one encoder call per batch
-        "head": "coordinates",  # dense object coordinates + rigid fit: learns in minutes
+        "head": "coordinates",  # dense object coordinates + rigid fit (engine.md, Learning)
         "point_colour": True,  # each point's own pixel colour beside the texture features
     },
     "data": {

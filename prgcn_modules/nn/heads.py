@@ -272,9 +272,10 @@ class CoordinateHead(nn.Module):
     Why: a per-point pose hypothesis (:class:`PoseHead`) is supervised by one pose per
     sample through a quaternion normalisation; a coordinate is supervised densely — every
     observed point has its own target ``R_gtᵀ (p_i − t_gt)`` — and the pose follows in closed
-    form, translation included. Measured on the demo data (docs/engine.md, "Learning in a CPU
-    budget"), that is what learns the rotation of non-symmetric objects within minutes on a
-    CPU. The fit is differentiable, so a pose loss (ADD, or ADD-S for symmetric objects whose
+    form, translation included. Measured (docs/benchmarks.md, "Learning in a CPU budget"):
+    it fits 16 samples in 70 steps, and the budgeted demo and LM-O runs learn with it, where
+    the hypotheses head's rotation error was still 127° after 250 steps. The fit is
+    differentiable, so a pose loss (ADD, or ADD-S for symmetric objects whose
     coordinates are ambiguous) trains the coordinates and the confidence end to end.
 
     Shapes:

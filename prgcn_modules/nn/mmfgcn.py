@@ -31,9 +31,8 @@ raw cloud), so without it a raw point's fused feature sees only its patch of the
 the refined cloud's geometry-only code, and a per-point rotation hypothesis must be guessed
 from a patch. ``global_feature=True`` max-pools G_f over the valid raw points (colour and
 geometry of the whole visible part) and gives it to every point before T, as DenseFusion's
-global feature and DGCNN's segmentation head do. Measured on the demo data (docs/engine.md,
-"Learning"): it is what lets the rotation of the non-symmetric objects be learnt in a CPU
-budget. ``global_feature=False`` is the bare data flow above.
+global feature and DGCNN's segmentation head do. ``global_feature=False`` is the bare data
+flow above (no run measured the two against each other yet: docs/engine.md, "Learning").
 
 ``use_refined=False`` builds GCN_f and T only (the paper's "Baseline + MMF-GCN" ablation, and
 the PVN3D setting); its ``forward`` takes ``refined=None``.
