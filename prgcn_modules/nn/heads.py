@@ -71,6 +71,21 @@ class BestPose(NamedTuple):
     index: torch.Tensor
 
 
+def _head_inputs(head: nn.Module, features, points, obj_index, lengths):
+    """The shared input checks of the heads: ``(features (zero at padded rows), points,
+    obj_index, mask)``, ``mask`` ``(B, N)`` bool or None without ``lengths``."""
+    points = check_points(points, "points")
+    B, N, _ = points.shape
+    features = check_features(features, "features", batch=B, count=N, channels=head.in_channels)
+    check_same_device(features=features, points=points)
+    obj_index = check_obj_index(
+        obj_index, batch=B, num_objects=head.num_objects, device=points.device
+    )
+    lengths = check_lengths(lengths, "lengths", batch=B, max_len=N, device=points.device)
+    mask = valid_mask(lengths, B, N, points.device)
+    return zero_padding(features, mask), points, obj_index, mask
+
+
 class _ClassHead(nn.Module):
     """Point-wise MLP ``in → hidden… → out·O``, evaluated only for each element's class.
 
@@ -156,16 +171,7 @@ class PoseHead(nn.Module):
         *,
         lengths: torch.Tensor | None = None,
     ) -> PoseHeadOutput:
-        points = check_points(points, "points")
-        B, N, _ = points.shape
-        features = check_features(features, "features", batch=B, count=N, channels=self.in_channels)
-        check_same_device(features=features, points=points)
-        obj_index = check_obj_index(
-            obj_index, batch=B, num_objects=self.num_objects, device=points.device
-        )
-        lengths = check_lengths(lengths, "lengths", batch=B, max_len=N, device=points.device)
-        mask = valid_mask(lengths, B, N, points.device)
-        features = zero_padding(features, mask)
+        features, points, obj_index, mask = _head_inputs(self, features, points, obj_index, lengths)
         points = zero_padding(points, mask)
 
         raw_q = self.rotation_head(features, obj_index)  # (B, N, 4)
@@ -323,16 +329,7 @@ class CoordinateHead(nn.Module):
         *,
         lengths: torch.Tensor | None = None,
     ) -> CoordinateHeadOutput:
-        points = check_points(points, "points")
-        B, N, _ = points.shape
-        features = check_features(features, "features", batch=B, count=N, channels=self.in_channels)
-        check_same_device(features=features, points=points)
-        obj_index = check_obj_index(
-            obj_index, batch=B, num_objects=self.num_objects, device=points.device
-        )
-        lengths = check_lengths(lengths, "lengths", batch=B, max_len=N, device=points.device)
-        mask = valid_mask(lengths, B, N, points.device)
-        features = zero_padding(features, mask)
+        features, points, obj_index, mask = _head_inputs(self, features, points, obj_index, lengths)
         coordinates = self.coordinate_head(features, obj_index) * self.scale  # (B, N, 3) m
         confidence = torch.sigmoid(self.confidence_head(features, obj_index).squeeze(-1))
         if mask is not None:
