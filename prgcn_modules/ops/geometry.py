@@ -30,6 +30,7 @@ from .._validation import (
     check_floating,
     check_same_device,
     check_tensor,
+    checking_values,
     format_shape,
 )
 from ..errors import DTypeError, InputError, ShapeError
@@ -533,6 +534,8 @@ def _check_fit(src: object, dst: object, weights: object):
             )
         check_floating(weights, "weights")
         check_finite(weights, "weights")
+        if not checking_values():  # a value check: steps aside while a graph is captured
+            return src, dst, weights
         if weights.numel() and bool((weights < 0).any()):
             raise InputError(f"weights must be >= 0; got a minimum of {float(weights.min())}")
         total = weights.sum(dim=1)

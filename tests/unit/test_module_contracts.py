@@ -104,6 +104,16 @@ CASES = [
         # both elements' classes are used, so the shared rows of every last layer get gradients
     ),
     Case(
+        "CoordinateHead",
+        lambda: pnn.CoordinateHead(8, 3, hidden_channels=(16, 16, 16)),
+        lambda s: (
+            torch.randn(2, 16, 8, generator=_gen(s)),
+            _cloud(s, 2, 16),
+            torch.tensor([0, 2]),
+        ),
+        lambda m, f, p, o: m(f, p, o),
+    ),
+    Case(
         "PRN",
         lambda: pnn.PRN(
             16,

@@ -80,7 +80,8 @@ def test_plugins_of_ours_reach_the_host():
     register_with_host(manager)
     adapters = HostRegistry()
     manager.hook.prgcn_register_adapters(registry=adapters)
-    assert adapters.items == {"host_adapter": torch.nn.Identity}
+    assert adapters.items["host_adapter"] is torch.nn.Identity
+    assert sorted(adapters.items) == ["densefusion", "host_adapter", "pvn3d"]  # + the built-ins
 
 
 def test_a_host_with_the_specs_registers_one_object():
