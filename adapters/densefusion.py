@@ -90,7 +90,7 @@ from prgcn_modules.nn.prgcn import (
     _loss_dtype,
 )
 from prgcn_modules.nn.prn import PRN, PointDiscriminator, PRNOutput
-from prgcn_modules.nn.texture import TextureEncoder
+from prgcn_modules.nn.texture import TextureEncoder, features_per_crop_size
 from prgcn_modules.ops import quaternion_to_matrix
 
 __all__ = [
@@ -177,29 +177,10 @@ def gather_embedding(
         - crop_sizes: ``(B, 2)`` int64 or None
         - output: ``(B, C, N)``
     """
-    if crop_sizes is None:
-        return _embed(cnn, img, choose)
-    B, _, H, W = img.shape
-    groups: dict[tuple[int, int], list[int]] = {}
-    for b, (h, w) in enumerate(crop_sizes.tolist()):
-        groups.setdefault((int(h), int(w)), []).append(b)
-    if list(groups) == [(H, W)]:
-        return _embed(cnn, img, choose)
-    parts, order = [], []
-    for (h, w), members in groups.items():
-        index = torch.tensor(members, dtype=torch.int64, device=choose.device)
-        group_choose = choose.index_select(0, index)
-        rows = torch.div(group_choose, W, rounding_mode="floor")
-        group_choose = rows * w + (group_choose - rows * W)  # into the h × w crop
-        crop = img[:, :, :h, :w].index_select(0, index.to(img.device))
-        parts.append(_embed(cnn, crop, group_choose))
-        order.extend(members)
-    emb = torch.cat(parts)  # (B, C, N), rows in group order
-    if order != list(range(B)):
-        inverse = torch.empty(B, dtype=torch.int64)
-        inverse[torch.tensor(order)] = torch.arange(B)
-        emb = emb.index_select(0, inverse.to(emb.device))
-    return emb
+    def encode(crop: torch.Tensor, crop_choose: torch.Tensor) -> torch.Tensor:
+        return _embed(cnn, crop, crop_choose).transpose(1, 2)  # (b, N, C)
+
+    return features_per_crop_size(encode, img, choose, crop_sizes).transpose(1, 2).contiguous()
 
 
 def _embed(cnn: nn.Module, img: torch.Tensor, choose: torch.Tensor) -> torch.Tensor:

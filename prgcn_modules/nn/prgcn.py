@@ -70,7 +70,13 @@ from .dgcnn import DGCNN
 from .heads import CoordinateHead, CoordinateHeadOutput, PoseHead, select_best
 from .mmfgcn import FUSIONS, MMFGCN
 from .prn import PRN, PointDiscriminator, PRNOutput
-from .texture import TextureEncoder, bilinear_sample_at
+from .texture import (
+    TextureEncoder,
+    bilinear_sample_at,
+    crop_size_groups,
+    features_per_crop_size,
+    reindex_choose,
+)
 
 __all__ = ["PRGCN", "PRGCNConfig", "PRGCNOutput", "PRGCNLoss", "BATCH_KEYS", "HEADS"]
 
@@ -341,29 +347,7 @@ class PRGCN(nn.Module):
         """
         if self.config.texture_size is not None:
             return self._texture_resized(rgb_crop, choose, crop_sizes)
-        if crop_sizes is None:
-            return self._texture_at(rgb_crop, choose)
-        B, _, H, W = rgb_crop.shape
-        groups: dict[tuple[int, int], list[int]] = {}
-        for b, (h, w) in enumerate(crop_sizes.tolist()):
-            groups.setdefault((int(h), int(w)), []).append(b)
-        if list(groups) == [(H, W)]:
-            return self._texture_at(rgb_crop, choose)
-        parts, order = [], []
-        for (h, w), members in groups.items():
-            index = torch.tensor(members, dtype=torch.int64, device=choose.device)
-            group_choose = choose.index_select(0, index)
-            rows = torch.div(group_choose, W, rounding_mode="floor")
-            group_choose = rows * w + (group_choose - rows * W)  # into the h × w crop
-            crop = rgb_crop[:, :, :h, :w].index_select(0, index.to(rgb_crop.device))
-            parts.append(self._texture_at(crop, group_choose))
-            order.extend(members)
-        features = torch.cat(parts)  # (B, N, C_rgb), rows in group order
-        if order != list(range(B)):
-            inverse = torch.empty(B, dtype=torch.int64)
-            inverse[torch.tensor(order)] = torch.arange(B)
-            features = features.index_select(0, inverse.to(features.device))
-        return features
+        return features_per_crop_size(self._texture_at, rgb_crop, choose, crop_sizes)
 
     def _texture_resized(
         self, rgb_crop: torch.Tensor, choose: torch.Tensor, crop_sizes: torch.Tensor | None
@@ -371,13 +355,9 @@ class PRGCN(nn.Module):
         """``texture_size`` path of :meth:`texture_features` ``(B, N, C_rgb)``."""
         size = int(self.config.texture_size)
         B, _, H, W = rgb_crop.shape
-        sizes = [(H, W)] * B if crop_sizes is None else [tuple(v) for v in crop_sizes.tolist()]
-        groups: dict[tuple[int, int], list[int]] = {}
-        for b, (h, w) in enumerate(sizes):
-            groups.setdefault((int(h), int(w)), []).append(b)
         indices = {
             key: torch.tensor(members, dtype=torch.int64, device=rgb_crop.device)
-            for key, members in groups.items()
+            for key, members in crop_size_groups(crop_sizes, B, H, W).items()
         }
         resized = rgb_crop.new_empty(B, 3, size, size)
         for (h, w), index in indices.items():
@@ -392,9 +372,7 @@ class PRGCN(nn.Module):
             feature_map = self.texture(resized)  # (B, C, S, S)
         features = None
         for (h, w), index in indices.items():
-            group_choose = choose.index_select(0, index.to(choose.device))
-            rows = torch.div(group_choose, W, rounding_mode="floor")
-            group_choose = rows * w + (group_choose - rows * W)  # into the h × w crop
+            group_choose = reindex_choose(choose.index_select(0, index.to(choose.device)), W, w)
             part = bilinear_sample_at(feature_map.index_select(0, index), group_choose, h, w)
             if features is None:
                 features = part.new_empty(B, part.shape[1], part.shape[2])

@@ -62,6 +62,9 @@ __all__ = [
     "TextureEncoder",
     "PyramidPooling",
     "bilinear_sample_at",
+    "crop_size_groups",
+    "features_per_crop_size",
+    "reindex_choose",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
 ]
@@ -129,6 +132,55 @@ class _UpStage(nn.Module):
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         features = F.interpolate(features, scale_factor=2.0, mode="bilinear", align_corners=False)
         return self.act(self.conv(features))
+
+
+def crop_size_groups(
+    crop_sizes: torch.Tensor | None, batch: int, height: int, width: int
+) -> dict[tuple[int, int], list[int]]:
+    """``{(h, w): [batch indices]}`` of the crops' valid sizes, in order of first appearance
+    (every crop ``height × width`` when ``crop_sizes`` is None). Read in Python: a traced graph
+    keeps the grouping of the batch it was traced with."""
+    sizes = [(height, width)] * batch if crop_sizes is None else crop_sizes.tolist()
+    groups: dict[tuple[int, int], list[int]] = {}
+    for b, (h, w) in enumerate(sizes):
+        groups.setdefault((int(h), int(w)), []).append(b)
+    return groups
+
+
+def reindex_choose(choose: torch.Tensor, padded_width: int, width: int) -> torch.Tensor:
+    """``choose`` from a crop padded to ``padded_width`` columns to its own ``width``
+    (``v = choose // W``, ``u = choose % W``, ``v · w + u``)."""
+    rows = torch.div(choose, padded_width, rounding_mode="floor")
+    return rows * width + (choose - rows * padded_width)
+
+
+def features_per_crop_size(
+    encode, rgb: torch.Tensor, choose: torch.Tensor, crop_sizes: torch.Tensor | None
+) -> torch.Tensor:
+    """``encode(crop, choose) -> (b, N, C)`` run once per group of equal valid crop size on the
+    unpadded crops, ``choose`` re-indexed into each crop, the rows put back in batch order.
+
+    ``rgb`` ``(B, 3, H, W)`` holds crops padded at the bottom and right (the data collate);
+    ``crop_sizes`` ``(B, 2)`` their valid ``(h, w)``, or None (the whole tensor valid: one call).
+    In eval mode each sample's features are then those of its crop alone.
+    """
+    B, _, H, W = rgb.shape
+    groups = crop_size_groups(crop_sizes, B, H, W)
+    if list(groups) == [(H, W)]:
+        return encode(rgb, choose)
+    parts, order = [], []
+    for (h, w), members in groups.items():
+        index = torch.tensor(members, dtype=torch.int64, device=choose.device)
+        group_choose = reindex_choose(choose.index_select(0, index), W, w)
+        crop = rgb[:, :, :h, :w].index_select(0, index.to(rgb.device))
+        parts.append(encode(crop, group_choose))
+        order.extend(members)
+    features = torch.cat(parts)  # (B, N, C), rows in group order
+    if order != list(range(B)):
+        inverse = torch.empty(B, dtype=torch.int64)
+        inverse[torch.tensor(order)] = torch.arange(B)
+        features = features.index_select(0, inverse.to(features.device))
+    return features
 
 
 def bilinear_sample_at(
