@@ -355,21 +355,27 @@ class PRGCN(nn.Module):
         """``texture_size`` path of :meth:`texture_features` ``(B, N, C_rgb)``."""
         size = int(self.config.texture_size)
         B, _, H, W = rgb_crop.shape
+
+        def feature_map_of(resized: torch.Tensor) -> torch.Tensor:
+            if hasattr(self.texture, "low_resolution_features"):
+                return self.texture.low_resolution_features(resized)  # (B, C, S/r, S/r)
+            return self.texture(resized)  # (B, C, S, S)
+
+        def resize(crop: torch.Tensor) -> torch.Tensor:
+            return nn.functional.interpolate(
+                crop, size=(size, size), mode="bilinear", align_corners=False, antialias=True
+            )
+
+        if crop_sizes is None:  # every crop fills the tensor
+            return bilinear_sample_at(feature_map_of(resize(rgb_crop)), choose, H, W)
         indices = {
             key: torch.tensor(members, dtype=torch.int64, device=rgb_crop.device)
-            for key, members in crop_size_groups(crop_sizes, B, H, W).items()
+            for key, members in crop_size_groups(crop_sizes).items()
         }
         resized = rgb_crop.new_empty(B, 3, size, size)
         for (h, w), index in indices.items():
-            crop = rgb_crop[:, :, :h, :w].index_select(0, index)
-            scaled = nn.functional.interpolate(
-                crop, size=(size, size), mode="bilinear", align_corners=False, antialias=True
-            )
-            resized.index_copy_(0, index, scaled)
-        if hasattr(self.texture, "low_resolution_features"):
-            feature_map = self.texture.low_resolution_features(resized)  # (B, C, S/r, S/r)
-        else:
-            feature_map = self.texture(resized)  # (B, C, S, S)
+            resized.index_copy_(0, index, resize(rgb_crop[:, :, :h, :w].index_select(0, index)))
+        feature_map = feature_map_of(resized)
         features = None
         for (h, w), index in indices.items():
             group_choose = reindex_choose(choose.index_select(0, index.to(choose.device)), W, w)

@@ -134,15 +134,12 @@ class _UpStage(nn.Module):
         return self.act(self.conv(features))
 
 
-def crop_size_groups(
-    crop_sizes: torch.Tensor | None, batch: int, height: int, width: int
-) -> dict[tuple[int, int], list[int]]:
-    """``{(h, w): [batch indices]}`` of the crops' valid sizes, in order of first appearance
-    (every crop ``height × width`` when ``crop_sizes`` is None). Read in Python: a traced graph
-    keeps the grouping of the batch it was traced with."""
-    sizes = [(height, width)] * batch if crop_sizes is None else crop_sizes.tolist()
+def crop_size_groups(crop_sizes: torch.Tensor) -> dict[tuple[int, int], list[int]]:
+    """``{(h, w): [batch indices]}`` of the crops' valid sizes ``crop_sizes`` ``(B, 2)``, in
+    order of first appearance. Read in Python: a traced graph keeps the grouping of the batch it
+    was traced with (without ``crop_sizes`` the callers make one call, and nothing is read)."""
     groups: dict[tuple[int, int], list[int]] = {}
-    for b, (h, w) in enumerate(sizes):
+    for b, (h, w) in enumerate(crop_sizes.tolist()):
         groups.setdefault((int(h), int(w)), []).append(b)
     return groups
 
@@ -164,8 +161,10 @@ def features_per_crop_size(
     ``crop_sizes`` ``(B, 2)`` their valid ``(h, w)``, or None (the whole tensor valid: one call).
     In eval mode each sample's features are then those of its crop alone.
     """
+    if crop_sizes is None:
+        return encode(rgb, choose)
     B, _, H, W = rgb.shape
-    groups = crop_size_groups(crop_sizes, B, H, W)
+    groups = crop_size_groups(crop_sizes)
     if list(groups) == [(H, W)]:
         return encode(rgb, choose)
     parts, order = [], []
