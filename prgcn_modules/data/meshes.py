@@ -2,19 +2,26 @@
 
 Every mesh is in **metres**, in an object frame centred on its axis-aligned bounding box
 (as BOP models are), with per-vertex colours (``mesh.visual.vertex_colors``, RGBA uint8)
-that paint a procedural texture: stripes, bands, gradients and marks placed so that no
-object except :func:`make_vase` has a symmetry its colours would hide.
+that paint a procedural texture. Like real packaging, the colours tell an object's sides
+apart *in every view*, not only through a small mark: each face of the box has its own
+colour, the can's label and the mug's body change colour all the way round, the soap is
+painted in four quadrants with a lighter top, the marker has a stripe on one side. So no
+object except :func:`make_vase` has a symmetry its colours would hide, and most of the
+surface changes colour under each turn that keeps the shape (``tests/unit/data/
+test_meshes.py``). (Until generator version 2 the can's only cue to its turn about its axis
+was a 40° seam mark and the box's top a uniform blue: the rotation was not observable in
+most tabletop views, and trained models' rotation errors piled up at 180°.)
 
 The built-in set (:func:`make_builtin_models`), object ids 1..6:
 
 =====  =========  ==================================================  ======================
 id     name       shape                                               symmetry
 =====  =========  ==================================================  ======================
-1      box        a cereal-box cuboid, 14 × 9 × 5 cm                  none (texture)
-2      can        a cylinder, r 3.3 cm, h 12 cm, with a label         none (label seam mark)
-3      mug        a hollow cylinder with a bottom and a handle        none (handle)
-4      soap       a rounded superellipsoid bar, 9 × 6 × 3.5 cm        none (gradient)
-5      marker     an elongated capsule, 15 cm, with a cap and clip    none (clip)
+1      box        a cereal-box cuboid, 14 × 9 × 5 cm                  none (a colour per face)
+2      can        a cylinder, r 3.3 cm, h 12 cm, with a label         none (colour-wheel label)
+3      mug        a hollow cylinder with a bottom and a handle        none (handle, wheel)
+4      soap       a rounded superellipsoid bar, 9 × 6 × 3.5 cm        none (quadrants, top)
+5      marker     an elongated capsule, 15 cm, with a cap and clip    none (clip, side stripe)
 6      vase       a surface of revolution with colour rings           continuous about z
 =====  =========  ==================================================  ======================
 
@@ -93,6 +100,16 @@ def _mix(a: np.ndarray, b: np.ndarray, weight: np.ndarray) -> np.ndarray:
     return (1.0 - weight) * np.asarray(a, dtype=np.float64) + weight * np.asarray(b)
 
 
+def _wheel(angle: np.ndarray, saturation: float = 0.75, value: float = 0.85) -> np.ndarray:
+    """A colour for each angle (radians) about an axis: the hue circle, so that every turn
+    about the axis changes the colour of every point (a label printed all the way round)."""
+    hue = np.mod(np.asarray(angle, dtype=np.float64) / (2.0 * np.pi), 1.0)
+    sector = hue * 6.0
+    offsets = np.array([0.0, 4.0, 2.0])  # r, g, b: the standard HSV hexcone
+    k = np.mod(sector[:, None] + offsets[None, :], 6.0)
+    return value * (1.0 - saturation * np.clip(np.minimum(k, 4.0 - k), 0.0, 1.0))
+
+
 def _revolve(profile: np.ndarray, sections: int) -> trimesh.Trimesh:
     """Surface of revolution of ``profile`` (n, 2) = (radius, z) about the z axis."""
     return trimesh.creation.revolve(np.asarray(profile, dtype=np.float64), sections=sections)
@@ -101,9 +118,10 @@ def _revolve(profile: np.ndarray, sections: int) -> trimesh.Trimesh:
 def make_box(
     extents: tuple[float, float, float] = (0.14, 0.09, 0.05), *, max_edge: float = 0.004
 ) -> trimesh.Trimesh:
-    """A cuboid ``extents`` (x, y, z) in metres, textured with stripes, a gradient and a band.
+    """A cuboid ``extents`` (x, y, z) in metres, each face printed in its own colour, with
+    stripes and a white logo on the +y face.
 
-    The colour varies along all three axes, so none of the box's 180° turns leaves it
+    Any view tells the faces it shows apart, so none of the box's 180° turns leaves it
     unchanged: the textured box has no symmetry.
     """
     _check_sizes(extent_x=extents[0], extent_y=extents[1], extent_z=extents[2], max_edge=max_edge)
@@ -111,13 +129,21 @@ def make_box(
     vertices, faces = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge)
     half = np.asarray(extents) / 2.0
 
+    face_colors = np.array(
+        [
+            [[0.8, 0.15, 0.1], [0.9, 0.78, 0.15]],  # +x red, -x yellow
+            [[0.15, 0.6, 0.2], [0.5, 0.2, 0.6]],  # +y green, -y purple
+            [[0.1, 0.3, 0.75], [0.9, 0.9, 0.85]],  # +z blue, -z white
+        ]
+    )
+
     def paint(v: np.ndarray) -> np.ndarray:
-        stripes = (np.sin(2.0 * np.pi * v[:, 0] / 0.035) > 0.3).astype(np.float64)
-        color = _mix([0.85, 0.62, 0.12], [0.72, 0.1, 0.1], stripes)
-        gradient = (v[:, 1] + half[1]) / (2 * half[1])
-        color *= (0.55 + 0.45 * gradient)[:, None]
-        top_band = v[:, 2] > 0.6 * half[2]
-        color[top_band] = [0.1, 0.25, 0.7]
+        relative = v / half
+        axis = np.argmax(np.abs(relative), axis=1)  # the face a vertex lies on
+        side = (relative[np.arange(len(v)), axis] < 0).astype(np.int64)
+        color = face_colors[axis, side].copy()
+        stripes = np.sin(2.0 * np.pi * (v[:, 0] + v[:, 1]) / 0.035) > 0.3
+        color[stripes] *= 0.8
         logo = (v[:, 0] - 0.3 * half[0]) ** 2 + (v[:, 2] + 0.1 * half[2]) ** 2 < (0.012**2)
         color[logo & (v[:, 1] > half[1] - 1e-6)] = [0.95, 0.95, 0.95]
         return color
@@ -130,7 +156,9 @@ def make_can(
 ) -> trimesh.Trimesh:
     """A closed cylinder (radius, height in metres) with a printed label and a seam mark.
 
-    The label is banded in z; a dark vertical mark at +x breaks the rotational symmetry.
+    The label's colour turns through the hue circle once around the axis (a dark vertical mark
+    at +x where it starts), with a light band above mid-height and a red lid on top: every
+    turn about the axis and the upside-down turn change the colour of the whole label.
     """
     _check_sizes(radius=radius, height=height)
     z = np.linspace(0.0, height, rings)
@@ -146,12 +174,13 @@ def make_can(
     def paint(v: np.ndarray) -> np.ndarray:
         zn = (v[:, 2] - v[:, 2].min()) / height
         color = np.tile([0.75, 0.75, 0.78], (len(v), 1))
-        label = (zn > 0.12) & (zn < 0.88)
-        color[label] = [0.1, 0.45, 0.2]
-        band = (zn > 0.4) & (zn < 0.55)
-        color[band] = [0.95, 0.9, 0.8]
+        color[zn >= 0.88] = [0.75, 0.2, 0.15]  # the lid
         angle = np.arctan2(v[:, 1], v[:, 0])
-        mark = label & (np.abs(angle) < 0.35)
+        label = (zn > 0.12) & (zn < 0.88)
+        color[label] = _wheel(angle[label])
+        band = (zn > 0.55) & (zn < 0.68)
+        color[band] = [0.95, 0.9, 0.8]
+        mark = label & (np.abs(angle) < 0.1)
         color[mark] = [0.05, 0.05, 0.05]
         return color
 
@@ -168,7 +197,9 @@ def make_mug(
     sections: int = 64,
 ) -> trimesh.Trimesh:
     """A mug: hollow cylinder (outer ``radius``, ``height``, ``wall`` thickness), a closed
-    bottom and a torus handle on the +x side, in metres."""
+    bottom and a torus handle on the +x side, in metres. The outside is printed with the hue
+    circle around the axis (pale, so the purple rim and red heart stand out), so its turn
+    about the axis shows when the handle is hidden; the inside is cream."""
     _check_sizes(
         radius=radius,
         height=height,
@@ -206,6 +237,9 @@ def make_mug(
     def paint(v: np.ndarray) -> np.ndarray:
         zn = (v[:, 2] - v[:, 2].min()) / height
         color = np.tile([0.9, 0.88, 0.82], (len(v), 1))
+        outside = np.linalg.norm(v[:, :2] - v[:, :2].mean(axis=0), axis=1) > radius - 0.5 * wall
+        angle = np.arctan2(v[:, 1], v[:, 0] - v[:, 0].min() - radius)
+        color[outside] = _wheel(angle[outside], saturation=0.55, value=0.9)
         color[zn > 0.85] = [0.55, 0.15, 0.45]
         heart = ((v[:, 0] + 0.3 * radius) ** 2 + (zn * height - 0.45 * height) ** 2) < 0.015**2
         color[heart & (v[:, 1] < 0)] = [0.8, 0.1, 0.2]
@@ -221,7 +255,8 @@ def make_soap(
     subdivisions: int = 4,
 ) -> trimesh.Trimesh:
     """A rounded bar: a superellipsoid with semi-axes ``extents / 2`` (metres) and exponent
-    ``roundness`` (1 = ellipsoid, → 0 = box), painted with a diagonal colour gradient."""
+    ``roundness`` (1 = ellipsoid, → 0 = box), painted in four colours by the quadrant of
+    (x, y), with a diagonal gradient and a lighter top (z > 0)."""
     _check_sizes(extent_x=extents[0], extent_y=extents[1], extent_z=extents[2], roundness=roundness)
     sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
     unit = np.asarray(sphere.vertices)
@@ -229,9 +264,14 @@ def make_soap(
     half = np.asarray(extents) / 2.0
 
     def paint(v: np.ndarray) -> np.ndarray:
+        quadrants = np.array(
+            [[[0.15, 0.55, 0.55], [0.3, 0.35, 0.85]], [[0.9, 0.55, 0.15], [0.9, 0.35, 0.65]]]
+        )  # [x > 0][y > 0]: teal, blue, orange, pink
+        color = quadrants[(v[:, 0] > 0).astype(int), (v[:, 1] > 0).astype(int)]
         diagonal = np.clip((v[:, 0] / half[0] + 0.5 * v[:, 1] / half[1] + 1.5) / 3.0, 0, 1)
-        color = _mix([0.35, 0.7, 0.9], [0.9, 0.4, 0.7], diagonal)
-        color[v[:, 2] > 0.8 * half[2]] *= 0.8
+        color = color * (0.8 + 0.2 * diagonal)[:, None]
+        top = v[:, 2] > 0.0
+        color[top] = _mix(color[top], [1.0, 1.0, 1.0], np.full(int(top.sum()), 0.35))
         return color
 
     return _finish(trimesh.Trimesh(shaped, sphere.faces, process=False), paint)
@@ -241,7 +281,9 @@ def make_marker(
     length: float = 0.15, radius: float = 0.011, *, sections: int = 32
 ) -> trimesh.Trimesh:
     """An elongated pen: a capsule along x (``length`` end to end, ``radius``, metres), a
-    coloured cap on +x and a clip strip on the cap's +z side."""
+    coloured cap on +x, a clip strip on the cap's +z side, a red stripe along the +y side and
+    the hue circle mixed in around the long axis (its turn about that axis shows from every
+    side)."""
     _check_sizes(length=length, radius=radius)
     if length <= 2 * radius:
         raise InputError(f"length must exceed the diameter {2 * radius}; got {length}")
@@ -258,6 +300,8 @@ def make_marker(
         color = np.tile([0.95, 0.95, 0.92], (len(v), 1))
         color[xn > 0.1] = [0.1, 0.2, 0.75]
         color[(xn > -0.45) & (xn < -0.1)] = [0.85, 0.8, 0.2]
+        color = _mix(color, _wheel(np.arctan2(v[:, 2], v[:, 1])), np.full(len(v), 0.45))
+        color[v[:, 1] > 0.7 * radius] = [0.8, 0.1, 0.1]
         color[v[:, 2] > radius + 1e-4] = [0.15, 0.15, 0.15]
         return color
 

@@ -73,7 +73,19 @@ from .meshes import make_builtin_models
 from .noise import DepthNoiseConfig, add_depth_noise, snap_to_depth_grid, standard_normal
 from .render import RayCastRenderer, RenderOutput, TablePlane, random_light
 
-__all__ = ["generate_dataset", "default_intrinsics", "load_models_dir", "scene_split"]
+__all__ = [
+    "GENERATOR_VERSION",
+    "generate_dataset",
+    "default_intrinsics",
+    "load_models_dir",
+    "scene_split",
+]
+
+#: The version of what the generator makes from the same settings: raised whenever the built-in
+#: meshes, their textures or the rendering change, so that a dataset cached under the old
+#: version is neither resumed into nor reused for the new one. 2: textures that tell every
+#: object's sides apart in every view (:mod:`prgcn_modules.data.meshes`).
+GENERATOR_VERSION = 2
 
 Job = tuple[int, str, int]  # (global scene index, split, scene id within the split)
 
@@ -274,7 +286,7 @@ def _config(
     )
     return {
         "generator": "prgcn_modules.data.synth",
-        "version": 1,
+        "version": GENERATOR_VERSION,
         "seed": seed,
         "frames_per_scene": frames_per_scene,
         "objects_per_frame": objects_per_frame,

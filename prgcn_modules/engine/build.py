@@ -70,8 +70,13 @@ def default_cache_dir() -> Path:
 
 
 def synth_dataset_path(synth: SynthConfig) -> Path:
-    """The cache folder of the dataset ``synth`` describes (named by a hash of its settings)."""
+    """The cache folder of the dataset ``synth`` describes (named by a hash of its settings and
+    of :data:`~prgcn_modules.data.synth.GENERATOR_VERSION`: a new generator never reuses an old
+    cache)."""
+    from ..data.synth import GENERATOR_VERSION
+
     settings = {
+        "generator_version": GENERATOR_VERSION,
         "num_scenes": synth.num_scenes,
         "frames_per_scene": synth.frames_per_scene,
         "seed": synth.seed,

@@ -30,6 +30,17 @@ def _rotation(axis: str, degrees: float) -> np.ndarray:
     return trimesh.transformations.rotation_matrix(np.deg2rad(degrees), vector)[:3, :3]
 
 
+def _colour_kept(mesh: trimesh.Trimesh, R: np.ndarray) -> float:
+    """The fraction of surface points whose colour a turn R leaves (nearly) as it was."""
+    points, _ = trimesh.sample.sample_surface(mesh, 4000, seed=0)
+    vertices = KDTree(np.asarray(mesh.vertices))
+    _, nearest = vertices.query(points, k=1)
+    _, nearest_rot = vertices.query(points @ R.T, k=1)
+    colors = mesh.visual.vertex_colors[:, :3].astype(np.int64)
+    diff = np.abs(colors[nearest_rot.astype(np.int64)] - colors[nearest.astype(np.int64)])
+    return float(np.mean(diff.max(axis=1) < 40))
+
+
 def _looks_unchanged(mesh: trimesh.Trimesh, R: np.ndarray) -> bool:
     """Whether rotating the mesh by R leaves shape and colour (nearly) as they were.
 
@@ -91,6 +102,29 @@ def test_textures_break_every_symmetry_of_the_shape(builtin, obj_id):
     mesh = builtin[obj_id].mesh
     for axis, degrees in (("z", 180), ("x", 180), ("y", 180), ("z", 90), ("x", 90)):
         assert not _looks_unchanged(mesh, _rotation(axis, degrees)), (obj_id, axis, degrees)
+
+
+# The turns that keep each shape (or nearly: the mug without its handle, the marker without
+# its clip): a view must tell them apart from the colours of much of what it sees, not from a
+# small mark that most views miss (generator version 1's can: 5 % of its surface changed).
+SHAPE_TURNS = {
+    1: [("x", 180), ("y", 180), ("z", 180)],
+    2: [("z", 45), ("z", 90), ("z", 180), ("x", 180)],
+    3: [("z", 45), ("z", 90), ("z", 180)],
+    4: [("x", 180), ("y", 180), ("z", 180)],
+    5: [("x", 90), ("x", 180), ("z", 180)],
+}
+
+
+@pytest.mark.parametrize("obj_id", sorted(SHAPE_TURNS))
+def test_much_of_the_surface_changes_colour_under_each_turn_of_the_shape(builtin, obj_id):
+    for axis, degrees in SHAPE_TURNS[obj_id]:
+        kept = _colour_kept(builtin[obj_id].mesh, _rotation(axis, degrees))
+        assert kept < 0.6, (builtin[obj_id].name, axis, degrees, kept)
+
+
+def test_the_vase_keeps_its_colours_under_every_turn_about_z(builtin):
+    assert _colour_kept(builtin[6].mesh, _rotation("z", 90)) > 0.97
 
 
 def test_box_extents_and_closed_surface():

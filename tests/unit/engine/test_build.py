@@ -37,6 +37,14 @@ def test_synth_path_is_named_by_its_settings(tmp_path):
     assert a != synth_dataset_path(SynthConfig(cache_dir=str(tmp_path), options={"width": 320}))
 
 
+def test_synth_path_changes_with_the_generator_version(monkeypatch, tmp_path):
+    from prgcn_modules.data import synth
+
+    a = synth_dataset_path(SynthConfig(cache_dir=str(tmp_path)))
+    monkeypatch.setattr(synth, "GENERATOR_VERSION", synth.GENERATOR_VERSION + 1)
+    assert synth_dataset_path(SynthConfig(cache_dir=str(tmp_path))) != a
+
+
 def test_ensure_dataset_generates_once(monkeypatch, tmp_path):
     calls = []
 
