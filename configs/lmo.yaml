@@ -19,6 +19,8 @@ model:
   fused_channels: [256, 256]
   texture_size: 64          # crops resized to 64 x 64: one texture-encoder call per batch
   head: coordinates         # dense object coordinates + rigid fit (docs/engine.md, Learning)
+  translation: fit          # the fit's translation, as measured (47.5 AUC); the demo's point
+                            # votes (translation: offset) are not yet measured on LM-O
   point_colour: true
 data:
   preset: lmo               # the LM-O class order, names and symmetric objects (eggbox, glue)

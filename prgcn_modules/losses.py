@@ -86,6 +86,7 @@ __all__ = [
     "pose_loss_naive",
     "pose_distances",
     "coordinate_loss",
+    "vote_loss",
     "POSE_FORMS",
     "MATCHINGS",
     "GENERATOR_FORMS",
@@ -524,6 +525,25 @@ def coordinate_loss(
     if int(count) == 0:
         return error.sum() * 0.0
     return torch.where(keep, error, error.new_zeros(())).sum() / count.to(error.dtype)
+
+
+def vote_loss(
+    votes: torch.Tensor, translation: torch.Tensor, *, lengths: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Dense translation-vote loss: the mean L1 distance (metres) between each point's vote for
+    the object's origin and the ground-truth translation, over the valid points of every element
+    (symmetric ones included: a symmetry moves no origin).
+
+    Args:
+        votes: ``(B, N, 3)`` camera frame, metres; translation: ``(B, 3)`` the GT translation.
+        lengths: ``(B,)`` valid points, optional.
+    """
+    B, N, _ = votes.shape
+    error = (votes - translation[:, None]).abs().sum(-1)  # (B, N)
+    if lengths is None:
+        return error.mean()
+    keep = torch.arange(N, device=votes.device)[None] < lengths[:, None]
+    return torch.where(keep, error, error.new_zeros(())).sum() / keep.sum().clamp(min=1)
 
 
 def pose_loss(

@@ -39,9 +39,12 @@ DEMO_CONFIG: dict[str, Any] = {
         "num_refined_samples": 64,  # FPS samples of the refined cloud (paper 100)
         "k": 16,  # graph neighbours (paper 30)
         "fused_channels": [256, 256],  # T widths (d = 256)
-        "texture_size": 64,  # every crop resized to 64 x 64: one encoder call per batch
+        "texture_size": 32,  # every crop resized to 32 x 32: one cheap encoder call per batch
         "head": "coordinates",  # dense object coordinates + rigid fit (engine.md, Learning)
+        "translation": "offset",  # each point votes for the object's origin
+        "coordinate_weight": 10.0,  # the dense terms lead; ADD through the fit follows
         "point_colour": True,  # each point's own pixel colour beside the texture features
+        "colour_skip": True,  # and beside the fused features at the pose head
     },
     "data": {
         "num_points": 100,  # N as the paper
@@ -59,7 +62,7 @@ DEMO_CONFIG: dict[str, Any] = {
         "max_steps_per_epoch": 40,  # an "epoch" of 640 samples, then a validation point
         "batch_size": 16,
         "prn_batch_size": 16,
-        "time_budget_s": 400.0,  # stop after the step that crosses it, then evaluate
+        "time_budget_s": 450.0,  # stop after the step that crosses it, then evaluate
         "checkpoint_every_steps": 0,  # at epoch ends and at the budget
         "keep_last": 1,
         "log_every_steps": 10,

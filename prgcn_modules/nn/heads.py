@@ -45,6 +45,9 @@ __all__ = [
 ]
 
 TRANSLATION_MODES = ("offset", "absolute")
+#: :class:`CoordinateHead`'s translations: per-point votes for the object's origin (``offset``)
+#: or the rigid fit's own translation (``fit``).
+COORDINATE_TRANSLATIONS = ("offset", "fit")
 
 
 class PoseHeadOutput(NamedTuple):
@@ -256,20 +259,30 @@ class CoordinateHeadOutput(NamedTuple):
     - coordinates: ``(B, N, 3)`` metres, object frame: where each observed point lies on the
       object (``p_i ≈ R @ x_i + t``)
     - confidence: ``(B, N)`` in ``(0, 1)``, the fit's weights (exactly 0 at padded points)
-    - rotation: ``(B, 3, 3)``; translation: ``(B, 3)`` metres — the weighted least-squares
-      rigid fit of the coordinates onto the points (:func:`prgcn_modules.ops.rigid_fit`)
+    - rotation: ``(B, 3, 3)`` — the weighted least-squares rigid fit of the coordinates onto
+      the points (:func:`prgcn_modules.ops.rigid_fit`)
+    - translation: ``(B, 3)`` metres — the confidence-weighted mean of the votes
+      (``translation="offset"``) or the fit's translation (``"fit"``)
+    - votes: ``(B, N, 3)`` metres, camera frame: each point's vote for the object's origin
+      ``p_i + Δ_i`` (``"offset"``), None with ``"fit"``
     """
 
     coordinates: torch.Tensor
     confidence: torch.Tensor
     rotation: torch.Tensor
     translation: torch.Tensor
+    votes: torch.Tensor | None = None
 
 
 class CoordinateHead(nn.Module):
     """REG_x, REG_c: each point regresses its own object-frame coordinate and a confidence;
     the pose is the confidence-weighted rigid fit (Kabsch) of those coordinates onto the
     observed points.
+
+    With ``translation="offset"`` (the default) each point also votes for the object's origin
+    in the camera frame, ``p_i + Δ_i`` (REG_t, DenseFusion's offset from the point's own
+    coordinate), and the translation is the confidence-weighted mean of the votes; ``"fit"``
+    takes the fit's translation instead.
 
     Each branch is ``in → 640 → 256 → 128 → {3, 1}·O`` (the same per-class point-wise MLP as
     :class:`PoseHead`). Coordinates are predicted in units of ``scale`` metres (0.1 m, about
@@ -284,6 +297,13 @@ class CoordinateHead(nn.Module):
     differentiable, so a pose loss (ADD, or ADD-S for symmetric objects whose
     coordinates are ambiguous) trains the coordinates and the confidence end to end.
 
+    Why votes: the fit's translation ``t = p̄ − R x̄`` inherits every error of the coordinates'
+    centroid, and early in training the coordinates shrink towards the object's centre (an L1
+    regression unsure of the rotation), which pulls ``t`` towards the observed surface, as the
+    trivial baseline. A vote ``t − p_i`` is the direction and depth from a surface point to
+    the object's origin in the camera frame: it needs no rotation (measured in
+    docs/benchmarks.md, "Learning in a CPU budget").
+
     Shapes:
         - features: ``(B, N, d)``; points: ``(B, N, 3)`` metres, camera frame
         - obj_index: ``(B,)`` int64; lengths: ``(B,)`` or None
@@ -297,6 +317,7 @@ class CoordinateHead(nn.Module):
         *,
         hidden_channels: tuple[int, ...] = (640, 256, 128),
         scale: float = 0.1,
+        translation: str = "offset",
     ) -> None:
         super().__init__()
         self.in_channels = check_positive_int(in_channels, "in_channels")
@@ -307,8 +328,14 @@ class CoordinateHead(nn.Module):
         if not float(scale) > 0:
             raise InputError(f"scale must be a positive length in metres; got {scale}")
         self.scale = float(scale)
+        self.translation = check_choice(translation, "translation", COORDINATE_TRANSLATIONS)
         self.coordinate_head = _ClassHead(in_channels, self.hidden_channels, 3, num_objects)
         self.confidence_head = _ClassHead(in_channels, self.hidden_channels, 1, num_objects)
+        self.translation_head = (
+            _ClassHead(in_channels, self.hidden_channels, 3, num_objects)
+            if self.translation == "offset"
+            else None
+        )
 
     def reset_parameters(self) -> None:
         for module in self.modules():
@@ -318,7 +345,8 @@ class CoordinateHead(nn.Module):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}({self.in_channels}, num_objects={self.num_objects}, "
-            f"hidden_channels={self.hidden_channels}, scale={self.scale})"
+            f"hidden_channels={self.hidden_channels}, scale={self.scale}, "
+            f"translation={self.translation!r})"
         )
 
     def forward(
@@ -342,4 +370,9 @@ class CoordinateHead(nn.Module):
         rotation, translation = rigid_fit(
             coordinates.to(fit_dtype), points.to(fit_dtype), weights=weights
         )
-        return CoordinateHeadOutput(coordinates, confidence, rotation, translation)
+        if self.translation_head is None:
+            return CoordinateHeadOutput(coordinates, confidence, rotation, translation)
+        votes = points + self.translation_head(features, obj_index) * self.scale  # (B, N, 3) m
+        share = weights / weights.sum(dim=1, keepdim=True)
+        translation = (share[..., None] * votes.to(fit_dtype)).sum(dim=1)
+        return CoordinateHeadOutput(coordinates, confidence, rotation, translation, votes)

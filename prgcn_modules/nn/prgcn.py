@@ -61,6 +61,7 @@ from ..losses import (
     PRNLoss,
     adversarial_losses,
     coordinate_loss,
+    vote_loss,
     pose_distances,
     pose_loss,
 )
@@ -103,7 +104,8 @@ class PRGCNConfig:
     fusion: str = "both"  # how refined features reach the raw points (see MMFGCN)
     fused_channels: tuple[int, ...] = (512, 512)  # T's widths; the last is d
     global_feature: bool = True  # MMF-GCN gives every point the max-pool of G_f (see MMFGCN)
-    translation: str = "offset"  # per-point translation as an offset from the point (DenseFusion)
+    translation: str = "offset"  # per-point translation as an offset from the point (DenseFusion);
+    # head="coordinates": "offset" = each point votes for the origin, "fit" = the fit's own
     lam: float = 0.05  # λ, adversarial weight in L_prn (paper)
     beta: float = 0.95  # β, multi-resolution Chamfer weight in L_prn (paper)
     mu: float = 1.0  # μ, weight of L_prn in the total loss (paper)
@@ -114,7 +116,8 @@ class PRGCNConfig:
     texture_size: int | None = None  # resize every crop to S × S for the encoder; None: as is
     head: str = "hypotheses"  # per-point poses (paper); "coordinates": object coords + fit
     point_colour: bool = False  # also give the fusion each point's own pixel colour (3 channels)
-    coordinate_weight: float = 1.0  # weight of the dense coordinate loss (head="coordinates")
+    coordinate_weight: float = 1.0  # weight of the dense coordinate (+ vote) loss (coordinates)
+    colour_skip: bool = False  # also give the pose head each point's colour, past the fusion
 
 
 class PRGCNOutput(NamedTuple):
@@ -127,8 +130,10 @@ class PRGCNOutput(NamedTuple):
     - confidence: ``(B, N)`` in ``(0, 1)`` (0 at padded points)
     - refined: :class:`~prgcn_modules.nn.prn.PRNOutput` or ``None`` (``use_prn=False``)
     - coordinates: ``(B, N, 3)`` object-frame coordinates per raw point with
-      ``head="coordinates"`` (then rotation/translation are their rigid fit, repeated in the
-      per-point fields, and ``confidence`` is the fit's weights); ``None`` otherwise
+      ``head="coordinates"`` (then the rotation is their rigid fit, repeated in the per-point
+      field; the translation the mean of the points' votes, which are ``point_translations``,
+      or with ``translation="fit"`` the fit's, repeated; ``confidence`` is the fit's
+      weights); ``None`` otherwise
     """
 
     rotation: torch.Tensor
@@ -150,7 +155,8 @@ class PRGCNLoss(NamedTuple):
     - adversarial: L_adv, the generator's adversarial term (0 without PRN)
     - distance: mean over the batch of the most confident hypothesis' distance e_i (metres;
       DenseFusion's ``dis``, for logging and refine-margin schedules), detached
-    - coordinates: the dense coordinate loss (metres; 0 without ``head="coordinates"``)
+    - coordinates: the dense coordinate loss plus, with ``translation="offset"``, the vote
+      loss (metres; 0 without ``head="coordinates"``)
     """
 
     total: torch.Tensor
@@ -169,7 +175,7 @@ class PRGCN(nn.Module):
         num_objects, num_points, num_refined, rgb_channels, k, num_refined_samples, use_prn,
         use_mmfgcn, fusion, fused_channels, global_feature, translation, lam, beta, mu,
         single_resolution, w, pose_form, texture_precision, texture_size, head,
-        coordinate_weight, point_colour.
+        coordinate_weight, point_colour, colour_skip.
         texture_encoder: optional replacement for the PSPNet-ResNet18 texture encoder — any
             module mapping ``(B, 3, H, W)`` in [0, 1] to ``(B, rgb_channels, H, W)``; if it has
             ``forward_at(rgb, choose) -> (B, N, C)`` that is used. Not part of the config.
@@ -213,6 +219,7 @@ class PRGCN(nn.Module):
         head: str = "hypotheses",
         coordinate_weight: float = 1.0,
         point_colour: bool = False,
+        colour_skip: bool = False,
         texture_encoder: nn.Module | None = None,
     ) -> None:
         super().__init__()
@@ -262,6 +269,7 @@ class PRGCN(nn.Module):
             head=head,
             coordinate_weight=float(coordinate_weight),
             point_colour=bool(point_colour),
+            colour_skip=bool(colour_skip),
         )
         if use_prn:
             prn: PRN | None = PRN(num_points, num_refined)
@@ -284,10 +292,11 @@ class PRGCN(nn.Module):
             fusion_kwargs["fusion"] = fusion
             fusion_kwargs["global_feature"] = self.config.global_feature
         self.fusion = fusion_cls(rgb_channels + (3 if point_colour else 0), **fusion_kwargs)
+        head_channels = self.fusion.out_channels + (3 if colour_skip else 0)
         if head == "coordinates":
-            self.head = CoordinateHead(self.fusion.out_channels, num_objects)
+            self.head = CoordinateHead(head_channels, num_objects, translation=translation)
         else:
-            self.head = PoseHead(self.fusion.out_channels, num_objects, translation=translation)
+            self.head = PoseHead(head_channels, num_objects, translation=translation)
 
     @classmethod
     def from_config(cls, config: PRGCNConfig, **overrides) -> PRGCN:
@@ -414,15 +423,20 @@ class PRGCN(nn.Module):
             )  # (B, N, C_rgb)
         B, N, _ = points.shape
         check_finite_valid(rgb_features, valid_mask(lengths, B, N, points.device), "rgb_features")
-        if self.config.point_colour:  # the chosen pixels' own colours, centred: (B, N, 3)
-            flat = rgb_crop.reshape(B, 3, -1)
+        colour = None
+        if self.config.point_colour or self.config.colour_skip:
+            flat = rgb_crop.reshape(B, 3, -1)  # the chosen pixels' own colours, centred
             colour = flat.gather(2, choose[:, None, :].expand(B, 3, N)).transpose(1, 2)
-            rgb_features = torch.cat([rgb_features, colour.to(points.dtype) - 0.5], dim=-1)
+            colour = colour.to(points.dtype) - 0.5  # (B, N, 3)
+        if self.config.point_colour:
+            rgb_features = torch.cat([rgb_features, colour], dim=-1)
         with inputs_checked():
             refined = self.prn(points, lengths=lengths) if self.prn is not None else None
             fused = self.fusion(
                 points, rgb_features, None if refined is None else refined.fine, lengths=lengths
             )  # (B, N, d)
+            if self.config.colour_skip:  # (B, N, d + 3)
+                fused = torch.cat([fused, colour.to(fused.dtype)], dim=-1)
             per_point = self.head(fused, points, obj_index, lengths=lengths)
             if isinstance(per_point, CoordinateHeadOutput):
                 quaternion = matrix_to_quaternion(per_point.rotation)  # the fit, every point
@@ -430,7 +444,9 @@ class PRGCN(nn.Module):
                     per_point.rotation,
                     per_point.translation,
                     quaternion[:, None].expand(B, N, 4),
-                    per_point.translation[:, None].expand(B, N, 3),
+                    per_point.translation[:, None].expand(B, N, 3)
+                    if per_point.votes is None
+                    else per_point.votes,
                     per_point.confidence,
                     refined,
                     per_point.coordinates,
@@ -534,7 +550,8 @@ class PRGCN(nn.Module):
         return PRGCNLoss(total, pose.loss, prn_total, chamfer, adversarial, distance, zero)
 
     def _coordinate_loss(self, output, batch, model_points, target, dtype) -> PRGCNLoss:
-        """``head="coordinates"``: ADD(-S) of the fitted pose + the dense coordinate loss."""
+        """``head="coordinates"``: ADD(-S) of the fitted pose + ``coordinate_weight`` × (the
+        dense coordinate loss + the vote loss with ``translation="offset"``)."""
         _check_batch(batch, ("points", "rotation", "translation"))
         if output.coordinates is None:
             raise InputError("output.coordinates is None but this PRGCN has head='coordinates'")
@@ -556,6 +573,12 @@ class PRGCN(nn.Module):
                 batch["symmetric"],
                 lengths=batch.get("lengths"),
             )
+            if c.translation == "offset":  # the points' votes for the origin (CoordinateHead)
+                coordinates = coordinates + vote_loss(
+                    output.point_translations.to(dtype),
+                    batch["translation"].to(dtype),
+                    lengths=batch.get("lengths"),
+                )
             pose = distances.mean() + c.coordinate_weight * coordinates
             zero = pose.new_zeros(())
             if c.use_prn:

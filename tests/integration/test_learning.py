@@ -1,8 +1,9 @@
 """PR-GCN learns poses on generated frames: ADD(-S) < 0.1 d rises well above the trivial baseline.
 
 Seeded and small, so it runs in the default suite: the demo-size model with the learning
-settings of ``prgcn demo`` (crops resized to 64², dense coordinates + rigid fit, each point's
-colour, the MMF-GCN global feature, Adam 1e-3 with warm-up and cosine decay) trains for a fixed
+settings of ``prgcn demo`` (crops resized to 32², dense coordinates + rigid fit, each point's
+vote for the origin, coordinate weight 10, each point's colour in the fusion and at the head,
+the MMF-GCN global feature, Adam 1e-3 with warm-up and cosine decay) trains for a fixed
 number of steps on the object samples of 4 generated scenes and is scored on the same frames,
 unaugmented, beside the trivial baseline (centroid of the points, the training split's mean
 rotation). This test says the model can learn the task from its data — it fits poses the
@@ -64,9 +65,12 @@ def test_prgcn_fits_poses_well_above_the_trivial_baseline(tmp_path):
         num_refined_samples=64,
         k=16,
         fused_channels=(256, 256),
-        texture_size=64,
+        texture_size=32,
         head="coordinates",
+        translation="offset",
+        coordinate_weight=10.0,
         point_colour=True,
+        colour_skip=True,
         use_prn=False,
     )
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)

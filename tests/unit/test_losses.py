@@ -454,3 +454,28 @@ def test_coordinate_loss_hand_values():
     )
     all_symmetric = coordinate_loss(shifted, points, R, t, torch.ones(3, dtype=torch.bool))
     assert float(all_symmetric) == 0.0
+
+
+def test_vote_loss_hand_values_and_naive_twin():
+    from prgcn_modules.losses import vote_loss
+
+    gen = torch.Generator().manual_seed(3)
+    t = torch.randn(3, 3, generator=gen)
+    votes = t[:, None].expand(3, 8, 3).clone()
+    assert float(vote_loss(votes, t)) == 0.0
+    shifted = votes + torch.tensor([0.01, -0.02, 0.005])  # L1 = 0.035 at every point
+    torch.testing.assert_close(vote_loss(shifted, t), torch.tensor(0.035), atol=1e-6, rtol=0)
+    padded = shifted.clone()
+    padded[:, 6:] += 1.0  # padded rows do not count; symmetric objects have no say here
+    lengths = torch.tensor([6, 6, 6])
+    torch.testing.assert_close(
+        vote_loss(padded, t, lengths=lengths), torch.tensor(0.035), atol=1e-6, rtol=0
+    )
+    noisy = votes + 0.1 * torch.randn(3, 8, 3, generator=gen)
+    lengths = torch.tensor([8, 3, 5])
+    naive = [
+        (noisy[b, i] - t[b]).abs().sum() for b in range(3) for i in range(int(lengths[b]))
+    ]
+    torch.testing.assert_close(
+        vote_loss(noisy, t, lengths=lengths), torch.stack(naive).mean(), atol=1e-6, rtol=0
+    )

@@ -217,26 +217,54 @@ class _Fixed(torch.nn.Module):
 
 def test_coordinate_head_fits_the_pose_of_exact_coordinates():
     local, points, rotation, translation = _posed_cloud()
-    head = CoordinateHead(8, 2)
+    head = CoordinateHead(8, 2, translation="fit")
     head.coordinate_head = _Fixed(local / head.scale)
     out = head(torch.randn(3, 50, 8), points, torch.tensor([0, 1, 0]))
     torch.testing.assert_close(out.coordinates, local)
     torch.testing.assert_close(out.rotation, rotation, atol=1e-5, rtol=0)
     torch.testing.assert_close(out.translation, translation, atol=1e-5, rtol=0)
+    assert out.votes is None and head.translation_head is None
     assert out.confidence.shape == (3, 50) and bool((out.confidence > 0).all())
+
+
+def test_coordinate_head_translation_is_the_weighted_mean_of_the_votes():
+    local, points, rotation, translation = _posed_cloud()
+    head = CoordinateHead(8, 2)  # translation="offset", the default
+    head.coordinate_head = _Fixed(local / head.scale)
+    wrong = torch.zeros(3, 50, 3)
+    wrong[:, :10] = 0.2  # ten points vote 20 cm off on each axis...
+    offsets = translation[:, None] - points + wrong
+    head.translation_head = _Fixed(offsets / head.scale)
+    confidence = torch.full((3, 50, 1), 4.0)
+    confidence[:, :10] = -30.0  # ...with no confidence
+    head.confidence_head = _Fixed(confidence)
+    out = head(torch.randn(3, 50, 8), points, torch.tensor([0, 1, 0]))
+    torch.testing.assert_close(out.votes, points + offsets)
+    torch.testing.assert_close(out.rotation, rotation, atol=1e-5, rtol=0)  # still the fit's
+    torch.testing.assert_close(out.translation, translation, atol=1e-5, rtol=0)
+    # a naive twin: the confidence-weighted average, one element at a time
+    for b in range(3):
+        w = out.confidence[b] + 1e-6
+        naive = (w[:, None] * out.votes[b]).sum(0) / w.sum()
+        torch.testing.assert_close(out.translation[b], naive, atol=1e-6, rtol=0)
 
 
 def test_coordinate_head_padded_points_never_weigh():
     local, points, rotation, translation = _posed_cloud()
     garbage = local.clone()
-    garbage[:, 40:] = 5.0  # wrong coordinates on the padded rows only
-    head = CoordinateHead(8, 2)
-    head.coordinate_head = _Fixed(garbage / head.scale)
+    garbage[:, 40:] = 5.0  # wrong coordinates (and votes) on the padded rows only
     lengths = torch.tensor([40, 40, 40])
-    out = head(torch.randn(3, 50, 8), points, torch.tensor([0, 1, 0]), lengths=lengths)
-    assert bool((out.confidence[:, 40:] == 0).all())
-    torch.testing.assert_close(out.rotation, rotation, atol=1e-5, rtol=0)
-    torch.testing.assert_close(out.translation, translation, atol=1e-5, rtol=0)
+    for mode in ("fit", "offset"):
+        head = CoordinateHead(8, 2, translation=mode)
+        head.coordinate_head = _Fixed(garbage / head.scale)
+        if mode == "offset":
+            offsets = translation[:, None] - points
+            offsets[:, 40:] = 5.0
+            head.translation_head = _Fixed(offsets / head.scale)
+        out = head(torch.randn(3, 50, 8), points, torch.tensor([0, 1, 0]), lengths=lengths)
+        assert bool((out.confidence[:, 40:] == 0).all())
+        torch.testing.assert_close(out.rotation, rotation, atol=1e-5, rtol=0)
+        torch.testing.assert_close(out.translation, translation, atol=1e-5, rtol=0)
 
 
 def test_coordinate_head_every_parameter_gets_a_gradient_and_follows_float64():
@@ -252,6 +280,8 @@ def test_coordinate_head_every_parameter_gets_a_gradient_and_follows_float64():
 def test_coordinate_head_bad_input():
     with pytest.raises(InputError, match="scale must be a positive length"):
         CoordinateHead(8, 2, scale=0)
+    with pytest.raises(InputError, match="translation"):
+        CoordinateHead(8, 2, translation="absolute")
     head = CoordinateHead(8, 2)
     with pytest.raises(InputError, match="obj_index must lie in"):
         head(torch.randn(1, 10, 8), torch.randn(1, 10, 3), torch.tensor([2]))

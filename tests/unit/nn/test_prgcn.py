@@ -620,14 +620,20 @@ def test_bad_texture_size():
 # ------------------------------------------------------------------ head="coordinates"
 
 
-def test_coordinate_head_model_outputs_the_fit_and_trains_every_parameter():
-    model = _model(head="coordinates")
+@pytest.mark.parametrize("translation", ["offset", "fit"])
+def test_coordinate_head_model_outputs_the_fit_and_trains_every_parameter(translation):
+    model = _model(head="coordinates", translation=translation)
     batch = make_batch(batch=3)
     out = run(model, batch)
     assert out.coordinates.shape == (3, 100, 3)
     torch.testing.assert_close(torch.linalg.det(out.rotation), torch.ones(3), atol=1e-5, rtol=0)
-    # the per-point fields repeat the one fitted pose
-    torch.testing.assert_close(out.point_translations, out.translation[:, None].expand(3, 100, 3))
+    if translation == "fit":  # the per-point fields repeat the one fitted pose
+        expected = out.translation[:, None].expand(3, 100, 3)
+        torch.testing.assert_close(out.point_translations, expected)
+    else:  # the per-point translations are the votes; the translation their weighted mean
+        share = out.confidence / out.confidence.sum(dim=1, keepdim=True)
+        mean = (share[..., None] * out.point_translations).sum(1)
+        torch.testing.assert_close(out.translation, mean, atol=1e-5, rtol=0)
     R = quaternion_to_matrix(out.point_quaternions[:, 0])
     torch.testing.assert_close(R, out.rotation, atol=1e-5, rtol=0)
     losses = model.loss(out, batch)
