@@ -10,10 +10,11 @@ rotation). This test says the model can learn the task from its data — it fits
 baseline cannot; generalisation to unseen scenes within a CPU budget is what ``prgcn demo``
 measures and reports (docs/engine.md, "Learning in a CPU budget").
 
-Measured (2026-12-15, the 2-core machine, torch 2.13 CPU, one thread, other jobs running):
-the model reached 30.0 % mean ADD(-S) < 0.1 d against the baseline's 1.7 % (+28.3 points;
-per object 16.7 / 16.7 / 33.3 / 0.0 / 83.3 %) in 129 s. The threshold is about half of that
-gain: a model that learnt nothing scores at the baseline.
+Measured (2026-12-21, the 2-core machine, torch 2.13 CPU, one thread, nothing else running):
+the model reached 37.2 % mean ADD(-S) < 0.1 d against the baseline's 1.7 % (+35.5 points) in
+72 s (the previous head, without votes or the colour skip, on generator version 1's textures:
+30.0 % against 1.7 %). The threshold is about half of that gain: a model that learnt nothing
+scores at the baseline.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from prgcn_modules.nn import PRGCN
 STEPS = 150
 BATCH = 8
 #: The model's ADD(-S) < 0.1 d (mean over objects) must beat the baseline's by this many points.
-THRESHOLD = 15.0
+THRESHOLD = 18.0
 
 
 @pytest.mark.slow
