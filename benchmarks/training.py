@@ -8,9 +8,11 @@ step: texture encoder, PRN, MMF-GCN, heads, losses, backward, Adam, the discrimi
 data loading included) on the demo's generated dataset, with the model section and precision
 of the row. The "before" rows are the configuration as it stood before the learning issue
 (native crop sizes, so one texture-encoder call per crop size in a batch; per-point pose
-hypotheses; fp32); the "after" rows are the defaults the demo and the LM-O recipe use now
-(crops resized to 64 × 64 for one encoder call; dense coordinates + rigid fit) with and without
-bf16 autocast. Rows alternate model by model, so a busy machine slows both sides alike; the
+hypotheses; fp32); the "after" rows are the first learning settings of 2026-12-15 (crops
+resized to 64 × 64 for one encoder call; dense coordinates + rigid fit) with and without bf16
+autocast; the "shipped" row is what ``prgcn demo`` and ``configs/lmo.yaml`` train now
+(32² crops, per-point translation votes, each point's colour at the head, bf16). Rows alternate
+model by model, so a busy machine slows both sides alike; the
 ratio column is against the "before" row of the same model, measured in the same run.
 """
 
@@ -29,7 +31,16 @@ from prgcn_modules.engine.demo import demo_config
 DEMO = {"num_refined": 128, "num_refined_samples": 64, "k": 16, "fused_channels": [256, 256]}
 PAPER: dict = {}  # PRGCNConfig's defaults: M = 512, S = 100, k = 30, d = 512
 BEFORE = {"head": "hypotheses", "texture_size": None, "point_colour": False}
-AFTER = {"head": "coordinates", "texture_size": 64, "point_colour": True}
+AFTER = {"head": "coordinates", "texture_size": 64, "point_colour": True, "translation": "fit"}
+# what the demo (and the LM-O recipe) ship now: 32² crops, per-point votes, the colour skip
+SHIPPED = {
+    "head": "coordinates",
+    "texture_size": 32,
+    "point_colour": True,
+    "translation": "offset",
+    "coordinate_weight": 10.0,
+    "colour_skip": True,
+}
 
 
 def main() -> None:
@@ -44,6 +55,7 @@ def main() -> None:
             ("before (native crops, hypotheses, fp32)", {**size, **BEFORE}, False),
             ("after (64² crops, coordinates, fp32)", {**size, **AFTER}, False),
             ("after (64² crops, coordinates, bf16)", {**size, **AFTER}, True),
+            ("shipped (32² crops, votes, colour skip, bf16)", {**size, **SHIPPED}, True),
         ):
             config = demo_config(overrides=[f"train.bf16={str(bf16).lower()}"])
             config = dataclasses.replace(config, model=model)  # the row's whole model section

@@ -17,11 +17,12 @@ model:
   num_refined_samples: 64   # S (paper 100)
   k: 16                     # (paper 30)
   fused_channels: [256, 256]
-  texture_size: 64          # crops resized to 64 x 64: one texture-encoder call per batch
+  texture_size: 32          # crops resized to 32 x 32: one cheap texture-encoder call per batch
   head: coordinates         # dense object coordinates + rigid fit (docs/engine.md, Learning)
-  translation: fit          # the fit's translation, as measured (47.5 AUC); the demo's point
-                            # votes (translation: offset) are not yet measured on LM-O
+  translation: offset       # each point votes for the object's origin
+  coordinate_weight: 10.0   # the dense terms lead; ADD through the fit follows
   point_colour: true
+  colour_skip: true         # each point's colour also at the pose head
 data:
   preset: lmo               # the LM-O class order, names and symmetric objects (eggbox, glue)
   num_points: 100

@@ -81,11 +81,11 @@ __all__ = [
     "scene_split",
 ]
 
-#: The version of what the generator makes from the same settings: raised whenever the built-in
-#: meshes, their textures or the rendering change, so that a dataset cached under the old
-#: version is neither resumed into nor reused for the new one. 2: textures that tell every
-#: object's sides apart in every view (:mod:`prgcn_modules.data.meshes`).
 GENERATOR_VERSION = 2
+"""The version of what the generator makes from the same settings: raised whenever the built-in
+meshes, their textures or the rendering change, so that a dataset cached under the old version
+is neither resumed into nor reused for the new one. 2: textures that tell every object's sides
+apart in every view (:mod:`prgcn_modules.data.meshes`)."""
 
 Job = tuple[int, str, int]  # (global scene index, split, scene id within the split)
 

@@ -61,9 +61,9 @@ from ..losses import (
     PRNLoss,
     adversarial_losses,
     coordinate_loss,
-    vote_loss,
     pose_distances,
     pose_loss,
+    vote_loss,
 )
 from ..losses import prn_loss as _prn_loss
 from ..ops import matrix_to_quaternion
