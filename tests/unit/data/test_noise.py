@@ -119,7 +119,9 @@ def _depth_edges_naive(depth: np.ndarray, threshold: float) -> np.ndarray:
     depth=hnp.arrays(
         st.sampled_from([np.float32, np.float64]),
         st.tuples(st.integers(1, 9), st.integers(1, 9)),
-        elements=st.sampled_from([0.0, 0.5, 0.51, 0.52, 0.53, 0.9, 1.0]),
+        # binary fractions, exact in float32 and float64 (hypothesis refuses 0.51 as float32);
+        # steps of 1/128 and 1/64 m straddle the 0.015 and 0.02 thresholds
+        elements=st.sampled_from([0.0, 0.5, 0.5078125, 0.515625, 0.53125, 0.90625, 1.0]),
     ),
     threshold=st.sampled_from([0.0, 0.015, 0.02, 0.1]),
 )

@@ -528,7 +528,9 @@ def test_learning_pose_loss_falls_by_half_on_a_tiny_fixed_batch():
     batch["symmetric"] = torch.tensor([False, False])
     optimiser = torch.optim.Adam(model.generator_parameters(), lr=1e-3)
     first = None
-    for _ in range(40):
+    # 60 steps: at 40 the loss was 0.53x-0.50x of the first, on the threshold's edge (it failed
+    # once in a full-suite run, 2026-12-21); at 60 it is 0.38x
+    for _ in range(60):
         losses = model.loss(run(model, batch), batch)
         optimiser.zero_grad()
         losses.total.backward()
