@@ -70,6 +70,7 @@ from ._validation import (
     check_same_device,
     check_tensor,
     format_shape,
+    valid_mask,
 )
 from .errors import DTypeError, InputError, ShapeError
 from .ops import chamfer_distance, gather_points, knn_points, quaternion_to_matrix
@@ -519,8 +520,12 @@ def coordinate_loss(
     truth = (points - translation[:, None]) @ rotation  # Rᵀ (p − t), rows: (B, N, 3)
     error = (coordinates - truth).abs().sum(-1)  # (B, N)
     keep = ~symmetric.to(torch.bool)[:, None].expand(B, N)
-    if lengths is not None:
-        keep = keep & (torch.arange(N, device=points.device)[None] < lengths[:, None])
+    valid = valid_mask(lengths, B, N, points.device)
+    return _kept_mean(error, keep if valid is None else keep & valid)
+
+
+def _kept_mean(error: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """The mean of ``error`` (B, N) over the ``keep`` entries; 0 (with a graph) when none."""
     count = keep.sum()
     if int(count) == 0:
         return error.sum() * 0.0
@@ -540,10 +545,8 @@ def vote_loss(
     """
     B, N, _ = votes.shape
     error = (votes - translation[:, None]).abs().sum(-1)  # (B, N)
-    if lengths is None:
-        return error.mean()
-    keep = torch.arange(N, device=votes.device)[None] < lengths[:, None]
-    return torch.where(keep, error, error.new_zeros(())).sum() / keep.sum().clamp(min=1)
+    valid = valid_mask(lengths, B, N, votes.device)
+    return error.mean() if valid is None else _kept_mean(error, valid)
 
 
 def pose_loss(

@@ -237,8 +237,9 @@ def make_mug(
     def paint(v: np.ndarray) -> np.ndarray:
         zn = (v[:, 2] - v[:, 2].min()) / height
         color = np.tile([0.9, 0.88, 0.82], (len(v), 1))
-        outside = np.linalg.norm(v[:, :2] - v[:, :2].mean(axis=0), axis=1) > radius - 0.5 * wall
-        angle = np.arctan2(v[:, 1], v[:, 0] - v[:, 0].min() - radius)
+        axis_x = v[:, 0].min() + radius  # the body's axis (the mesh is centred on its box)
+        outside = np.hypot(v[:, 0] - axis_x, v[:, 1]) > radius - 0.5 * wall
+        angle = np.arctan2(v[:, 1], v[:, 0] - axis_x)
         color[outside] = _wheel(angle[outside], saturation=0.55, value=0.9)
         color[zn > 0.85] = [0.55, 0.15, 0.45]
         heart = ((v[:, 0] + 0.3 * radius) ** 2 + (zn * height - 0.45 * height) ** 2) < 0.015**2

@@ -50,16 +50,9 @@ def _looks_unchanged(mesh: trimesh.Trimesh, R: np.ndarray) -> bool:
     """
     points, _ = trimesh.sample.sample_surface(mesh, 4000, seed=0)
     dense, _ = trimesh.sample.sample_surface(mesh, 80000, seed=1)
-    rotated = points @ R.T
-    off_surface, _ = KDTree(dense).query(rotated, k=1)
+    off_surface, _ = KDTree(dense).query(points @ R.T, k=1)
     shape_kept = np.mean(off_surface < 0.002) > 0.99
-    vertices = KDTree(np.asarray(mesh.vertices))
-    _, nearest = vertices.query(points, k=1)
-    _, nearest_rot = vertices.query(rotated, k=1)
-    colors = mesh.visual.vertex_colors[:, :3].astype(np.int64)
-    color_diff = np.abs(colors[nearest_rot.astype(np.int64)] - colors[nearest.astype(np.int64)])
-    color_kept = np.mean(color_diff.max(axis=1) < 40) > 0.97
-    return bool(shape_kept and color_kept)
+    return bool(shape_kept and _colour_kept(mesh, R) > 0.97)
 
 
 def test_builtin_ids_names_and_units(builtin):
