@@ -78,6 +78,9 @@ SYMMETRIC_OBJECTS: Mapping[str, frozenset[int]] = MappingProxyType(
         "ycbv": frozenset({13, 16, 19, 20, 21}),
         # YCB-Video in the BOP toolkit: also 002_master_chef_can, 025_mug, 040_large_marker.
         "ycbv_bop": frozenset({1, 13, 14, 16, 18, 19, 20, 21}),
+        # The built-in procedural objects (prgcn_modules.data.meshes): 6 vase. Their textures
+        # break every other shape symmetry.
+        "builtin": frozenset({6}),
     }
 )
 """Symmetric objects by BOP object id, per benchmark (literature and BOP toolkit lists)."""
@@ -93,7 +96,8 @@ def get_symmetric_objects(preset: str) -> frozenset[int]:
 
     Args:
         preset: one of ``SYMMETRIC_OBJECTS``' keys: ``"lm"``, ``"lm_bop"``, ``"lmo"``,
-            ``"ycbv"`` (PoseCNN/PVN3D/PR-GCN convention), ``"ycbv_bop"`` (BOP toolkit).
+            ``"ycbv"`` (PoseCNN/PVN3D/PR-GCN convention), ``"ycbv_bop"`` (BOP toolkit),
+            ``"builtin"`` (the procedural objects of :mod:`prgcn_modules.data.meshes`).
 
     Returns:
         a frozenset of 1-based BOP object ids.

@@ -45,6 +45,7 @@ import trimesh
 
 from ..errors import DatasetError, DTypeError, InputError, ShapeError
 from ..io import atomic_write_bytes, atomic_write_text, sync_files
+from .meshes import BUILTIN_MODEL_NAMES
 from .meshes_io import MM_PER_M, compute_diameter, encode_ply_mm, load_mesh
 
 __all__ = [
@@ -128,7 +129,7 @@ class DatasetPreset:
     """The objects a benchmark evaluates, their names, and which ones count as symmetric.
 
     Attributes:
-        name: preset name (``"lm"``, ``"lmo"``, ``"ycbv"``); also the key of
+        name: preset name (``"lm"``, ``"lmo"``, ``"ycbv"``, ``"builtin"``); also the key of
             :data:`prgcn_modules.metrics.SYMMETRIC_OBJECTS` that gives the symmetric ids.
         obj_ids: BOP object ids in class-index order (``obj_index`` = position here).
         names: object name per id.
@@ -151,6 +152,8 @@ PRESETS: dict[str, DatasetPreset] = {
     "lm": DatasetPreset("lm", (1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15), LM_OBJECT_NAMES),
     "lmo": DatasetPreset("lmo", (1, 5, 6, 8, 9, 10, 11, 12), LM_OBJECT_NAMES),
     "ycbv": DatasetPreset("ycbv", tuple(range(1, 22)), YCBV_OBJECT_NAMES),
+    # the six built-in procedural objects of prgcn_modules.data.meshes (the demo's dataset)
+    "builtin": DatasetPreset("builtin", tuple(BUILTIN_MODEL_NAMES), BUILTIN_MODEL_NAMES),
 }
 """The dataset presets by name."""
 

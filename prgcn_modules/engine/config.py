@@ -88,7 +88,7 @@ class DataConfig:
     """Where the object samples come from and how they are made."""
 
     root: str | None = None  # a BOP dataset folder; None generates a synthetic one (synth)
-    preset: str | None = None  # "lm", "lmo", "ycbv" or None (symmetries from models_info.json)
+    preset: str | None = None  # "lm", "lmo", "ycbv", "builtin" or None (models_info symmetries)
     train_split: str = "train"  # BOP split used for training
     eval_split: str = "test"  # BOP split used by eval and the end-of-run evaluation
     scene_ids: tuple[int, ...] | None = None  # None: every scene of the split

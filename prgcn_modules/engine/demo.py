@@ -47,6 +47,7 @@ DEMO_CONFIG: dict[str, Any] = {
         "colour_skip": True,  # and beside the fused features at the pose head
     },
     "data": {
+        "preset": "builtin",  # the built-in objects' names (box, can, ...) in every table
         "num_points": 100,  # N as the paper
         "num_model_points": 200,
         "num_gt_points": 256,

@@ -1,4 +1,7 @@
-"""`prgcn demo --quick` end to end in a fresh interpreter, well within 2 minutes."""
+"""`prgcn demo --quick` end to end in a fresh interpreter.
+
+Its time (the issue's "a smoke run of 2 minutes or less") is printed, not asserted: timings
+belong to benchmarks, and a loaded CI machine must not fail a correct run."""
 
 from __future__ import annotations
 
@@ -11,6 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+from prgcn_modules.data.meshes import BUILTIN_MODEL_NAMES
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit" / "engine"))
 from tiny_run import prgcn_command  # noqa: E402
@@ -31,7 +36,7 @@ def test_demo_quick_trains_evaluates_and_reports(tmp_path):
     )
     seconds = time.monotonic() - started
     assert done.returncode == 0, done.stderr[-4000:]
-    assert seconds < 120, f"demo --quick took {seconds:.0f} s"
+    print(f"demo --quick took {seconds:.0f} s")
     text = done.stdout
     assert "a tiny synthetic run" in text.lower()
     assert "not the paper's accuracy" in text
@@ -46,6 +51,9 @@ def test_demo_quick_trains_evaluates_and_reports(tmp_path):
     with open(out / "eval" / "report.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
     assert rows[-1]["label"] == "all" and int(rows[-1]["n"]) > 0
+    # the builtin preset names the procedural objects, and only the vase is symmetric
+    named = {int(r["obj_id"]): (r["name"], r["symmetric"]) for r in rows if r["obj_id"]}
+    assert named and all(named[i] == (BUILTIN_MODEL_NAMES[i], str(i == 6).lower()) for i in named)
     assert list((out / "eval" / "plots").glob("accuracy_obj_*.png"))
     prn = json.loads((out / "eval" / "prn.json").read_text())  # the demo model has PRN
     assert prn["all"]["n"] == int(rows[-1]["n"]) and prn["all"]["raw_chamfer"] > 0

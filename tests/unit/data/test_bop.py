@@ -499,8 +499,28 @@ def test_presets_objects_and_names():
 
     for name, preset in PRESETS.items():
         assert preset.symmetric_obj_ids == frozenset(SYMMETRIC_OBJECTS[name])
-    with pytest.raises(InputError, match=r"preset must be one of \['lm', 'lmo', 'ycbv'\]"):
+    with pytest.raises(
+        InputError, match=r"preset must be one of \['builtin', 'lm', 'lmo', 'ycbv'\]"
+    ):
         get_preset("linemod")
+
+
+def test_builtin_preset_names_the_generators_objects_and_agrees_on_symmetry(tmp_path):
+    from prgcn_modules.data.meshes import make_builtin_models
+
+    builtin = make_builtin_models()
+    writer = BopWriter(tmp_path / "builtin")
+    folder = writer.write_models(
+        {i: m.mesh for i, m in builtin.items()}, {i: m.symmetries for i, m in builtin.items()}
+    )
+    named = load_models(folder, preset="builtin")
+    plain = load_models(folder)  # symmetric = "models_info.json declares a symmetry"
+    assert list(named) == list(plain) == [1, 2, 3, 4, 5, 6]
+    assert [named[i].name for i in named] == [builtin[i].name for i in builtin]
+    assert [named[i].name for i in named][:3] == ["box", "can", "mug"]
+    assert [plain[i].name for i in plain][0] == "obj_000001"
+    assert {i for i in named if named[i].symmetric} == {i for i in plain if plain[i].symmetric}
+    assert {i for i in named if named[i].symmetric} == {6}
 
 
 def test_preset_drops_objects_outside_it(tmp_path):
