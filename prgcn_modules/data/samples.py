@@ -45,6 +45,7 @@ __all__ = [
     "make_object_sample",
     "collate",
     "COLLATE_KEYS",
+    "SkippingDataset",
     "ObjectSampleDataset",
 ]
 
@@ -504,7 +505,63 @@ class _Item(NamedTuple):
     instance_index: int
 
 
-class ObjectSampleDataset(Dataset):
+class SkippingDataset(Dataset):
+    """What the sample datasets share: a seed and an epoch, skip counts, and an index that
+    never fails on one bad entry.
+
+    A subclass implements :meth:`sample` (``None`` when an entry yields nothing, the reason
+    counted in :attr:`runtime_stats`) and ``__len__``; ``dataset[i]`` is ``sample(i)``, or
+    when that is ``None`` the next index's sample in its place. :attr:`index_stats` counts what
+    the subclass left out of its index at construction.
+
+    Args:
+        bop_dataset: the frames.
+        seed: base seed; a sample is a pure function of (seed, epoch, index).
+        min_points: entries with fewer usable points are skipped and counted.
+        counts: further integer settings that must be >= 1 (checked with ``min_points``; the
+            message names the argument).
+    """
+
+    #: what one index is, and what it yields, for the messages (``IndexError``, and the
+    #: :class:`DatasetError` when no entry yields a sample)
+    _entry, _yields = "sample", "instance ... a sample"
+
+    def __init__(
+        self, bop_dataset: BopDataset, *, seed: int, min_points: int, **counts: int
+    ) -> None:
+        for name, value in {**counts, "min_points": min_points}.items():
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(f"{name} must be an integer >= 1; got {value!r}")
+        self.bop = bop_dataset
+        self.seed = int(seed)
+        self.min_points = min_points
+        self.epoch = 0
+        self.index_stats = SampleStats()
+        self.runtime_stats = SampleStats()
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the epoch (part of every sample's seed)."""
+        self.epoch = int(epoch)
+
+    def sample(self, index: int):
+        """The sample of ``index`` (``0 <= index < len(self)``), or None (counted) if none."""
+        raise NotImplementedError
+
+    def __getitem__(self, index: int):
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} {self._entry}s")
+        index %= len(self)
+        for step in range(len(self)):
+            sample = self.sample((index + step) % len(self))
+            if sample is not None:
+                return sample
+        what, yields = self._yields.split(" ... ")
+        raise DatasetError(
+            f"no {what} of {self.bop.root} yields {yields} ({self.runtime_stats.summary()})"
+        )
+
+
+class ObjectSampleDataset(SkippingDataset):
     """A torch Dataset of the usable visible instances of a :class:`BopDataset`.
 
     Args:
@@ -546,29 +603,23 @@ class ObjectSampleDataset(Dataset):
         min_points: int = 50,
         surface_pool_size: int = 20000,
     ) -> None:
-        for name, value in (
-            ("num_points", num_points),
-            ("num_model_points", num_model_points),
-            ("num_gt_points", num_gt_points),
-            ("min_points", min_points),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise InputError(f"{name} must be an integer >= 1; got {value!r}")
+        super().__init__(
+            bop_dataset,
+            seed=seed,
+            min_points=min_points,
+            num_points=num_points,
+            num_model_points=num_model_points,
+            num_gt_points=num_gt_points,
+        )
         if surface_pool_size < max(num_model_points, num_gt_points):
             raise InputError(
                 f"surface_pool_size ({surface_pool_size}) must be >= num_model_points and "
                 f"num_gt_points ({max(num_model_points, num_gt_points)})"
             )
-        self.bop = bop_dataset
         self.num_points = num_points
         self.num_model_points = num_model_points
         self.num_gt_points = num_gt_points
         self.augmentation = (augmentation or Augmentation()) if augment else None
-        self.seed = int(seed)
-        self.min_points = min_points
-        self.epoch = 0
-        self.index_stats = SampleStats()
-        self.runtime_stats = SampleStats()
         self.items: list[_Item] = self._build_index()
         self.index_stats.produced = len(self.items)
         used = sorted(
@@ -608,10 +659,6 @@ class ObjectSampleDataset(Dataset):
                 items.append(_Item(frame_index, instance_index))
         return items
 
-    def set_epoch(self, epoch: int) -> None:
-        """Select the epoch (part of every sample's seed)."""
-        self.epoch = int(epoch)
-
     def __len__(self) -> int:
         return len(self.items)
 
@@ -622,8 +669,11 @@ class ObjectSampleDataset(Dataset):
             f"index: {self.index_stats.summary()})"
         )
 
-    def _load_images(self, frame: FrameInfo, instance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """rgb, depth (metres) and visible mask of one instance, all of one size.
+    def _load_images(
+        self, frame: FrameInfo, instance, mask: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """rgb, depth (metres) and visible mask (``mask`` when given) of one instance, all of
+        one size.
 
         Raises:
             DatasetError: an image is missing, does not decode, has the wrong dtype or
@@ -632,11 +682,13 @@ class ObjectSampleDataset(Dataset):
         """
         rgb = self.bop.load_rgb(frame)
         depth = self.bop.load_depth(frame)
-        mask = self.bop.load_mask(frame, instance)
+        given = mask is not None
+        if mask is None:
+            mask = self.bop.load_mask(frame, instance)
         height, width = rgb.shape[:2]
         for path, image in (
             (frame.depth_path, depth),
-            (self.bop.mask_path(frame, instance), mask),
+            ("the given mask" if given else self.bop.mask_path(frame, instance), mask),
         ):
             if image.shape[:2] != (height, width):
                 raise DatasetError(
@@ -645,7 +697,13 @@ class ObjectSampleDataset(Dataset):
                 )
         return rgb, depth, mask
 
-    def _sample(self, index: int) -> ObjectSample | None:
+    def sample(self, index: int, *, mask: np.ndarray | None = None) -> ObjectSample | None:
+        """The sample of instance ``index`` (``0 <= index < len(self)``), or None when it yields
+        none (the reason counted in :attr:`runtime_stats`).
+
+        ``mask``: an (H, W) bool mask used in place of the instance's ``mask_visib`` file (a
+        segmenter's prediction, ``eval.masks``); the randomness is the same either way.
+        """
         frame_index, instance_index = self.items[index]
         frame: FrameInfo = self.bop.frames[frame_index]
         instance = frame.instances[instance_index]
@@ -653,7 +711,7 @@ class ObjectSampleDataset(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, index])
         pool = self._pools[instance.obj_id]
         picks = rng.choice(pool.shape[0], self.num_model_points + self.num_gt_points, replace=False)
-        rgb, depth, mask = self._load_images(frame, instance)
+        rgb, depth, mask = self._load_images(frame, instance, mask)
         return make_object_sample(
             rgb,
             depth,
@@ -674,16 +732,4 @@ class ObjectSampleDataset(Dataset):
             scene_id=frame.scene_id,
             im_id=frame.im_id,
             stats=self.runtime_stats,
-        )
-
-    def __getitem__(self, index: int) -> ObjectSample:
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for {len(self)} samples")
-        index %= len(self)
-        for step in range(len(self)):
-            sample = self._sample((index + step) % len(self))
-            if sample is not None:
-                return sample
-        raise DatasetError(
-            f"no instance of {self.bop.root} yields a sample ({self.runtime_stats.summary()})"
         )

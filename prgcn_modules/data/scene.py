@@ -36,12 +36,11 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
 
-from ..errors import DatasetError, DTypeError, InputError, ShapeError
+from ..errors import DTypeError, InputError, ShapeError
 from .bop import BopDataset
 from .meshes_io import sample_surface_points
-from .samples import SampleStats
+from .samples import SampleStats, SkippingDataset
 
 __all__ = [
     "PVN3D_N_SCENE",
@@ -498,7 +497,7 @@ def collate_scenes(samples: Sequence[SceneSample]) -> dict[str, torch.Tensor]:
 # ---------------------------------------------------------------------------------------------
 
 
-class SceneSampleDataset(Dataset):
+class SceneSampleDataset(SkippingDataset):
     """A torch Dataset of the usable frames of a :class:`BopDataset`, one scene sample each.
 
     Args:
@@ -516,6 +515,8 @@ class SceneSampleDataset(Dataset):
     replaced by the next one and counted in :attr:`runtime_stats`.
     """
 
+    _entry, _yields = "frame", "frame ... a scene sample"
+
     def __init__(
         self,
         bop_dataset: BopDataset,
@@ -526,14 +527,8 @@ class SceneSampleDataset(Dataset):
         seed: int = 0,
         min_points: int = 50,
     ) -> None:
-        for name, value in (("n_scene", n_scene), ("min_points", min_points)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise InputError(f"{name} must be an integer >= 1; got {value!r}")
-        self.bop = bop_dataset
+        super().__init__(bop_dataset, seed=seed, min_points=min_points, n_scene=n_scene)
         self.n_scene = n_scene
-        self.seed = int(seed)
-        self.min_points = min_points
-        self.epoch = 0
         if keypoints is None:
             keypoints = object_keypoints(bop_dataset, num_keypoints=num_keypoints)
         missing = [o for o in bop_dataset.obj_ids if o not in keypoints]
@@ -544,8 +539,6 @@ class SceneSampleDataset(Dataset):
         if len(sizes) != 1:
             raise InputError(f"every object needs the same number of keypoints; got {sizes}")
         self.num_keypoints = sizes.pop()
-        self.index_stats = SampleStats()
-        self.runtime_stats = SampleStats()
         self.frames: list[int] = []
         for index, frame in enumerate(bop_dataset.frames):
             if frame.depth_path is None:
@@ -556,10 +549,6 @@ class SceneSampleDataset(Dataset):
                 self.frames.append(index)
         self.index_stats.produced = len(self.frames)
 
-    def set_epoch(self, epoch: int) -> None:
-        """Select the epoch (part of every sample's seed)."""
-        self.epoch = int(epoch)
-
     def __len__(self) -> int:
         return len(self.frames)
 
@@ -569,7 +558,9 @@ class SceneSampleDataset(Dataset):
             f"index: {self.index_stats.summary()})"
         )
 
-    def _sample(self, index: int) -> SceneSample | None:
+    def sample(self, index: int) -> SceneSample | None:
+        """The scene sample of frame ``index`` (``0 <= index < len(self)``), or None when it
+        yields none (counted in :attr:`runtime_stats`)."""
         frame = self.bop.frames[self.frames[index]]
         rng = np.random.default_rng([self.seed, self.epoch, index])
         instances = frame.instances
@@ -593,16 +584,4 @@ class SceneSampleDataset(Dataset):
             scene_id=frame.scene_id,
             im_id=frame.im_id,
             stats=self.runtime_stats,
-        )
-
-    def __getitem__(self, index: int) -> SceneSample:
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for {len(self)} frames")
-        index %= len(self)
-        for step in range(len(self)):
-            sample = self._sample((index + step) % len(self))
-            if sample is not None:
-                return sample
-        raise DatasetError(
-            f"no frame of {self.bop.root} yields a scene sample ({self.runtime_stats.summary()})"
         )

@@ -773,19 +773,6 @@ class SegmenterMiss(DatasetError):
     """An object instance whose predicted mask yields no usable sample (a failure)."""
 
 
-class _OneMask:
-    """A BOP dataset whose ``load_mask`` gives one fixed mask (the predicted one)."""
-
-    def __init__(self, bop: Any, mask: np.ndarray) -> None:
-        self._bop, self._mask = bop, mask
-
-    def load_mask(self, frame: Any, instance: Any) -> np.ndarray:
-        return self._mask
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._bop, name)
-
-
 class SegmentedObjectSamples(torch.utils.data.Dataset):
     """The object samples of ``dataset`` with each instance's mask predicted by a segmenter.
 
@@ -844,12 +831,7 @@ class SegmentedObjectSamples(torch.utils.data.Dataset):
         frame, instance = self.instance(index)
         frame_index = self.dataset.items[index][0]
         mask = self.masks(frame_index)[self.lookup[int(instance.obj_id)]].numpy()
-        real = self.dataset.bop
-        self.dataset.bop = _OneMask(real, mask)
-        try:
-            sample = self.dataset._sample(index)
-        finally:
-            self.dataset.bop = real
+        sample = self.dataset.sample(index, mask=mask)
         if sample is None:
             raise SegmenterMiss(
                 f"obj_id {int(instance.obj_id)} of scene {frame.scene_id} image {frame.im_id}: "

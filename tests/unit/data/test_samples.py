@@ -511,3 +511,26 @@ def test_dataset_bad_arguments(bop):
         ObjectSampleDataset(bop, num_points=0)
     with pytest.raises(InputError, match="surface_pool_size"):
         ObjectSampleDataset(bop, surface_pool_size=10)
+
+
+def test_dataset_sample_with_a_given_mask(bop):
+    """``sample(i, mask=...)`` (eval.masks' segmenter path) is ``sample(i)`` with that mask:
+    the file's own mask gives the same sample, a shrunk mask fewer points, an empty one None
+    (counted), and a mask of the wrong size names the given mask."""
+    ds = ObjectSampleDataset(bop, num_points=32)
+    item = ds.items[0]
+    frame = bop.frames[item.frame_index]
+    own = bop.load_mask(frame, frame.instances[item.instance_index])
+    plain, given = ds.sample(0), ds.sample(0, mask=own)
+    for a, b in zip(plain, given, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    rows, cols = np.nonzero(own)
+    half = np.zeros_like(own)
+    keep = rows <= np.median(rows)
+    half[rows[keep], cols[keep]] = True
+    shrunk = ds.sample(0, mask=half)
+    assert 0 < shrunk.num_valid < plain.num_valid
+    assert ds.sample(0, mask=np.zeros_like(own)) is None
+    assert ds.runtime_stats.total_skipped == 1
+    with pytest.raises(DatasetError, match="the given mask is"):
+        ds.sample(0, mask=own[:-1])
