@@ -11,9 +11,12 @@ of the row. The "before" rows are the configuration as it stood before the learn
 hypotheses; fp32); the "after" rows are the first learning settings of 2026-12-15 (crops
 resized to 64 × 64 for one encoder call; dense coordinates + rigid fit) with and without bf16
 autocast; the "shipped" row is what ``prgcn demo`` and ``configs/lmo.yaml`` train now
-(32² crops, per-point translation votes, each point's colour at the head, bf16). Rows alternate
-model by model, so a busy machine slows both sides alike; the
-ratio column is against the "before" row of the same model, measured in the same run.
+(32² crops, per-point translation votes, each point's colour at the head, bf16), first with
+EdgeConv's train-mode BatchNorm on the ``(B, N, k, C)`` edge tensor (the path until
+2026-12-21, ``EdgeConv.edge_free_batch_norm = False``; every row before it runs that path too),
+then from sums over the points (the default since). Rows alternate model by model, so a busy
+machine slows both sides alike; the ratio column is against the "before" row of the same
+model, measured in the same run.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import torch
 
 from prgcn_modules.engine.bench import benchmark_training
 from prgcn_modules.engine.demo import demo_config
+from prgcn_modules.nn.edgeconv import EdgeConv
 
 DEMO = {"num_refined": 128, "num_refined_samples": 64, "k": 16, "fused_channels": [256, 256]}
 PAPER: dict = {}  # PRGCNConfig's defaults: M = 512, S = 100, k = 30, d = 512
@@ -51,12 +55,14 @@ def main() -> None:
     rows = []
     for name, size in (("demo", DEMO), ("paper", PAPER)):
         base = None
-        for label, model, bf16 in (
-            ("before (native crops, hypotheses, fp32)", {**size, **BEFORE}, False),
-            ("after (64² crops, coordinates, fp32)", {**size, **AFTER}, False),
-            ("after (64² crops, coordinates, bf16)", {**size, **AFTER}, True),
-            ("shipped (32² crops, votes, colour skip, bf16)", {**size, **SHIPPED}, True),
+        for label, model, bf16, edge_free in (
+            ("before (native crops, hypotheses, fp32)", {**size, **BEFORE}, False, False),
+            ("after (64² crops, coordinates, fp32)", {**size, **AFTER}, False, False),
+            ("after (64² crops, coordinates, bf16)", {**size, **AFTER}, True, False),
+            ("shipped (32², votes, colour skip, bf16), edge BN", {**size, **SHIPPED}, True, False),
+            ("shipped, edge-free BN (default)", {**size, **SHIPPED}, True, True),
         ):
+            EdgeConv.edge_free_batch_norm = edge_free
             config = demo_config(overrides=[f"train.bf16={str(bf16).lower()}"])
             config = dataclasses.replace(config, model=model)  # the row's whole model section
             result = benchmark_training(
@@ -65,7 +71,7 @@ def main() -> None:
             rate = result["samples_per_second"]
             base = base or rate
             rows.append((name, label, rate, rate / base))
-            print(f"{name:5s} {label:42s} {rate:7.2f} samples/s  {rate / base:5.2f}x", flush=True)
+            print(f"{name:5s} {label:50s} {rate:7.2f} samples/s  {rate / base:5.2f}x", flush=True)
     print()
     print(
         f"{platform.node()} {time.strftime('%Y-%m-%d')} torch {torch.__version__}, "

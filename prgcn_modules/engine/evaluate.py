@@ -32,6 +32,7 @@ import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -75,6 +76,7 @@ __all__ = [
     "read_bop_results",
     "plot_accuracy_curves",
     "compare_to_baseline",
+    "PUBLISHED_MEAN_AUC",
     "BOP_CSV_HEADER",
 ]
 
@@ -481,6 +483,7 @@ def write_evaluation(
     bop_name: str = "prgcn_dataset-test",
     plots: bool = True,
     bop_csv: bool = True,
+    preset: str | None = None,
 ) -> dict[str, Path]:
     """Write the report (md/csv/json), the plots, the BOP19 CSV and samples.jsonl (and, for a
     model with PRN, ``prn.md``/``prn.json``: :mod:`prgcn_modules.engine.refinement`).
@@ -490,6 +493,8 @@ def write_evaluation(
         folder: the output folder (created).
         bop_name: BOP results file stem, ``<method>_<dataset>-<split>`` as the BOP toolkit
             expects it.
+        preset: the data's preset; one with published results (:data:`PUBLISHED_MEAN_AUC`)
+            adds them to ``comparison.md`` as a reference from another setting.
 
     Returns:
         ``{"markdown", "csv", "json", "samples", "bop" (optional), "plots" (folder)}`` paths;
@@ -512,7 +517,9 @@ def write_evaluation(
         write_markdown(result.baseline, files["baseline_markdown"])
         write_json(result.baseline, files["baseline_json"])
         files["comparison"] = folder / "comparison.md"
-        atomic_write_text(files["comparison"], compare_to_baseline(result.report, result.baseline))
+        atomic_write_text(
+            files["comparison"], compare_to_baseline(result.report, result.baseline, preset=preset)
+        )
     if result.refinement is not None:
         files.update(write_refinement(result.refinement, folder))
     lines = [
@@ -558,12 +565,24 @@ def _finite_estimate(estimate: PoseEstimate) -> bool:
     )
 
 
-def compare_to_baseline(report: PoseReport, baseline: PoseReport) -> str:
+PUBLISHED_MEAN_AUC: Mapping[str, tuple[tuple[str, float], ...]] = MappingProxyType(
+    {"lmo": (("PR-GCN (Zhou et al., ICCV 2021, Table 3)", 65.0), ("PVN3D (same table)", 63.2))}
+)
+"""Published mean ADD(-S) AUC (%) on a preset's objects: ``{preset: ((method, value), ...)}``.
+They come from another setting (real training images, days on a GPU) and are printed as a
+reference beside an evaluation, never as this run's result."""
+
+
+def compare_to_baseline(
+    report: PoseReport, baseline: PoseReport, *, preset: str | None = None
+) -> str:
     """A markdown table: the model's and the trivial baseline's ADD(-S) < 0.1 d and ADD(-S)
     AUC per object and for the mean, with the difference in points, and one verdict line.
 
     The verdict says "has not learnt" when the model's mean ADD(-S) < 0.1 d is within 5 points
-    of the baseline's (an untrained model scores at or below the baseline).
+    of the baseline's (an untrained model scores at or below the baseline). With a ``preset``
+    of :data:`PUBLISHED_MEAN_AUC`, a last paragraph sets this run's mean ADD(-S) AUC beside the
+    published ones, labelled as a different setting.
     """
     base = {row.label: row for row in baseline.rows}
     titles = report.column_titles()
@@ -590,11 +609,20 @@ def compare_to_baseline(report: PoseReport, baseline: PoseReport) -> str:
         else f"The model has NOT learnt beyond the trivial baseline (mean {acc} differs by "
         f"{margin:+.1f} points)."
     )
-    return (
+    text = (
         "Trivial baseline: translation = centroid of the object's observed points, rotation = "
         "the training split's mean rotation of the object.\n\n" + "\n".join(lines) + "\n\n"
         + verdict + "\n"
     )
+    published = PUBLISHED_MEAN_AUC.get(preset or "")
+    if published:
+        others = ", ".join(f"{method} {value:.1f}" for method, value in published)
+        text += (
+            f"\nPublished mean {auc} on these objects, a different setting (real training "
+            f"images, days on a GPU), for reference only: {others}. This run: "
+            f"{report.mean.add_or_adds_auc * 100:.1f}.\n"
+        )
+    return text
 
 
 # --------------------------------------------------------------------------------------------
@@ -1041,6 +1069,7 @@ def run_evaluation(
         bop_name=f"prgcn_{_bop_dataset_name(bop, config)}-{split}",
         plots=config.eval.plots,
         bop_csv=config.eval.bop_csv,
+        preset=config.data.preset,
     )
     print_fn(
         f"evaluation on {root} [{split}]: {len(result.records)} object samples, "
@@ -1056,7 +1085,7 @@ def run_evaluation(
     if result.refinement is not None:
         print_fn(result.refinement.to_markdown())
     if result.baseline is not None:
-        print_fn(compare_to_baseline(result.report, result.baseline))
+        print_fn(compare_to_baseline(result.report, result.baseline, preset=config.data.preset))
     else:
         print_fn(
             "no trivial baseline: this checkpoint has no objects['mean_rotations'] (written by "

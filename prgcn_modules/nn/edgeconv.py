@@ -23,11 +23,25 @@ Write ``W = [W₁ | W₂]`` (the halves acting on ``f_j − f_i`` and on ``f_i``
 so :class:`EdgeConv` applies one point-wise linear map ``f ↦ [W₁ f, (W₂ − W₁) f]`` to the ``N``
 points and gathers the ``out_channels``-wide result at the neighbours, instead of building the
 ``(B, N, k, 2C)`` edge tensor and multiplying ``N·k`` edges (:func:`edge_conv_naive`, the slow,
-obvious twin the tests compare against). When the normalisation is a fixed per-channel affine map
-(BatchNorm in eval mode, or no norm) and the activation is monotone, the max over the neighbours
-commutes with them: the layer then takes the max of the gathered ``sign(s)·W₁ f_j`` first
-(``s`` the per-channel scale; the sign folded into the weight turns a min into a max) and applies
-norm and activation to ``(B, N, C_out)`` only.
+obvious twin the tests compare against). When the normalisation is a per-channel affine map
+and the activation is monotone, the max over the neighbours commutes with them: the layer then
+takes the max of the gathered ``sign(s)·W₁ f_j`` first (``s`` the per-channel scale; the sign
+folded into the weight turns a min into a max) and applies norm and activation to
+``(B, N, C_out)`` only.
+
+That holds for BatchNorm in eval mode and for no norm, and also for BatchNorm in train mode:
+its batch statistics are those of ``e_ij = a_j + c_i`` (``a = W₁ f``, ``c = (W₂ − W₁) f + b``)
+over the edges of the valid centres, and they need no edge tensor either. With ``d_j`` the
+number of edges that end at ``j`` and ``A_i = Σ_{j ∈ N(i)} a_j``:
+
+    n·mean = Σ_j d_j a_j + k Σ_i c_i,
+    n·E[(e − mean)²] = Σ_j d_j a'_j² + 2 Σ_i c'_i A'_i + k Σ_i c'_i²
+
+(``a'``, ``c'``: ``a`` and ``c`` less their shares of the mean, for accuracy; ``n = k·#valid``).
+The running statistics are updated as :class:`torch.nn.BatchNorm1d` updates them (momentum,
+unbiased variance). Only the gather and its max touch ``(B, N, k, C_out)`` elements; in the
+gather form, BatchNorm, LeakyReLU and the max each do, forward and backward. GroupNorm (its
+statistics are per element and group) takes the edge tensor.
 """
 
 from __future__ import annotations
@@ -50,11 +64,15 @@ from .._validation import (
     zero_padding,
 )
 from ..errors import DTypeError, InputError, ShapeError
-from ..ops import knn_gather, knn_graph
+from ..ops import knn_gather, knn_graph, knn_max
 
 __all__ = ["EdgeConv", "edge_conv_naive"]
 
 NORMS = ("batch", "group", "none")
+#: train-mode BatchNorm's neighbour sums come from a ``(B, N, N)`` edge-count matrix and one
+#: batched matmul up to this many points, from the gathered values above (2 cores, C = 256,
+#: k = 30, B·N = 3,200: 3 ms against 58 ms at N = 100, 26 against 55 at N = 1,024)
+ADJACENCY_MAX_POINTS = 1024
 
 
 class EdgeConv(nn.Module):
@@ -93,6 +111,11 @@ class EdgeConv(nn.Module):
         - lengths: ``(B,)`` int64 valid counts, optional
         - output: ``(B, N, C_out)``
     """
+
+    #: train-mode BatchNorm from sums over the points (module docstring, "Fast form"); False
+    #: normalises the ``(B, N, k, C_out)`` edge tensor with ``nn.BatchNorm1d`` instead, the
+    #: path before 2026-12-21 (same values; ``benchmarks/training.py`` times the two)
+    edge_free_batch_norm: bool = True
 
     def __init__(
         self,
@@ -223,25 +246,36 @@ class EdgeConv(nn.Module):
         w_neighbour = weight[:, :C]
         w_centre = weight[:, C:] - w_neighbour
         affine = self._fixed_affine()
+        # BatchNorm with this batch's statistics is a per-channel affine map too, whose
+        # statistics need no edge tensor (module docstring, "Fast form")
+        batch_stats = (
+            affine is None and type(self.norm) is nn.BatchNorm1d and self.edge_free_batch_norm
+        )
+        sign = None
         if affine is not None:
+            sign = torch.where(affine[0] >= 0, 1.0, -1.0).to(weight.dtype)
+        elif batch_stats:
+            gamma = self.norm.weight.detach() if self.norm.affine else weight.new_ones(C_out)
+            sign = torch.where(gamma >= 0, 1.0, -1.0).to(weight.dtype)
+        if sign is not None:
             # Norm and activation are a monotone map per channel, increasing where the scale
             # s >= 0: fold sign(s) into W1 so that one max over the neighbours serves both
             # signs, s·(W1 f_j + c_i) = |s|·(sign(s) W1 f_j) + s·c_i.
-            scale, shift = affine
-            sign = torch.where(scale >= 0, 1.0, -1.0).to(weight.dtype)
             w_neighbour = w_neighbour * sign[:, None]
         projected = features @ torch.cat([w_neighbour, w_centre], dim=0).t()  # (B, N, 2 C_out)
         neighbour_part, centre_part = projected.split(C_out, dim=-1)  # (B, N, C_out) each
         if self.lin.bias is not None:
             centre_part = centre_part + self.lin.bias
-        gathered = knn_gather(neighbour_part, idx)  # (B, N, k, C_out)
-
+        if batch_stats:
+            affine = self._batch_affine(neighbour_part, centre_part, idx, mask, sign)
         if affine is not None:
-            best = gathered.amax(dim=2)  # (B, N, C_out): max_j sign(s)·W1 f_j
+            scale, shift = affine
+            best = knn_max(neighbour_part, idx)  # (B, N, C_out): max_j sign(s)·W1 f_j
             out = F.leaky_relu(
                 scale.abs() * best + scale * centre_part + shift, self.negative_slope
             )
         else:
+            gathered = knn_gather(neighbour_part, idx)  # (B, N, k, C_out)
             edges = gathered + centre_part.unsqueeze(2)  # (B, N, k, C_out)
             edges = self._normalise(edges, mask)
             out = F.leaky_relu(edges, self.negative_slope).amax(dim=2)
@@ -261,6 +295,71 @@ class EdgeConv(nn.Module):
         return edge_conv_naive(self, features, idx, lengths=lengths)
 
     # ------------------------------------------------------------------ norm
+    def _batch_affine(self, neighbour, centre, idx, mask, sign):
+        """``(scale, shift)`` of BatchNorm with this batch's statistics of the edges
+        ``e_ij = a_j + c_i`` of the valid centres (the module docstring's sums), updating the
+        running statistics as BatchNorm does in train mode.
+
+        ``neighbour`` holds ``sign·a`` (``sign``: ±1 per channel). The neighbour sums
+        ``A_i`` come from the ``(B, N, N)`` edge counts and one batched matmul when
+        ``N <= ADJACENCY_MAX_POINTS``, else from the gathered values.
+        """
+        bn: nn.BatchNorm1d = self.norm  # type: ignore[assignment]
+        B, N, K = idx.shape
+        dtype = torch.promote_types(neighbour.dtype, torch.float32)  # bf16/fp16 sums in fp32
+        a = neighbour.to(dtype) * sign
+        c = centre.to(dtype)
+        weights = a.new_ones(B, N) if mask is None else mask.to(a.dtype)
+        edge_weights = weights[:, :, None].expand(B, N, K)  # edges of valid centres count
+        if N <= ADJACENCY_MAX_POINTS:
+            counts = a.new_zeros(B, N, N).scatter_add_(2, idx, edge_weights)  # (B, i, j)
+            neighbour_sum = counts @ a  # (B, N, C): Σ_{j ∈ N(i)} a_j (0 for padded i)
+            degree = counts.sum(dim=1)[..., None]  # (B, N, 1): edges that end at j
+        else:
+            neighbour_sum = knn_gather(a, idx).sum(dim=2) * weights[..., None]
+            degree = torch.zeros_like(weights).scatter_add_(
+                1, idx.reshape(B, N * K), edge_weights.reshape(B, N * K)
+            )[..., None]
+        count = float(weights.sum()) * K
+        if count <= 1:
+            raise ValueError(
+                f"Expected more than 1 value per channel when training, got {int(count)} "
+                "edges (EdgeConv with BatchNorm in train mode)"
+            )
+        centre_weights = weights[..., None] * K
+        share_a = (degree * a).sum(dim=(0, 1)) / count
+        share_c = (centre_weights * c).sum(dim=(0, 1)) / count
+        mean = share_a + share_c
+        a_c, c_c = a - share_a, c - share_c  # e_ij − mean = a'_j + c'_i
+        sums_c = neighbour_sum - K * share_a  # Σ_{j ∈ N(i)} a'_j
+        residual = (  # Σ (a'_j + c'_i) / n: zero but for rounding
+            (degree * a_c).sum(dim=(0, 1)) + (centre_weights * c_c).sum(dim=(0, 1))
+        ) / count
+        square = (
+            (degree * a_c.square()).sum(dim=(0, 1))
+            + 2.0 * (weights[..., None] * c_c * sums_c).sum(dim=(0, 1))
+            + (centre_weights * c_c.square()).sum(dim=(0, 1))
+        ) / count
+        var = (square - residual.square()).clamp_min(0.0)
+        mean = mean + residual
+        if bn.training and bn.track_running_stats and bn.running_mean is not None:
+            with torch.no_grad():
+                factor = 0.0 if bn.momentum is None else bn.momentum
+                if bn.num_batches_tracked is not None:
+                    bn.num_batches_tracked.add_(1)
+                    if bn.momentum is None:
+                        factor = 1.0 / float(bn.num_batches_tracked)
+                bn.running_mean.lerp_(mean.detach().to(bn.running_mean.dtype), factor)
+                unbiased = var.detach() * (count / (count - 1))
+                bn.running_var.lerp_(unbiased.to(bn.running_var.dtype), factor)
+        scale = torch.rsqrt(var + bn.eps)
+        if bn.affine:
+            scale = scale * bn.weight.to(dtype)
+        shift = -mean * scale
+        if bn.affine:
+            shift = shift + bn.bias.to(dtype)
+        return scale, shift
+
     def _fixed_affine(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         """``(scale, shift)`` per channel when the norm is a fixed affine map, else ``None``."""
         if self.norm is None:

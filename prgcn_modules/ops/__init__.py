@@ -4,7 +4,8 @@ Batched and points-last (``(B, N, D)``), on any device, float32 and float64, dif
 it makes sense, with ``lengths`` for padded clouds where noted (padding never changes a result).
 Every op has a slow ``*_naive`` twin that the tests use as oracle.
 
-- kNN: :func:`knn_points`, :func:`knn_graph`, :func:`knn_gather`, :func:`gather_points`
+- kNN: :func:`knn_points`, :func:`knn_graph`, :func:`knn_gather`, :func:`knn_max`,
+  :func:`gather_points`
 - sampling: :func:`farthest_point_sample`
 - PointNet++ neighbourhoods: :func:`ball_query`, :func:`group_points`, :func:`three_nn`,
   :func:`three_interpolate`
@@ -41,6 +42,8 @@ from .knn import (
     knn_gather_naive,
     knn_graph,
     knn_graph_naive,
+    knn_max,
+    knn_max_naive,
     knn_points,
     knn_points_naive,
 )
@@ -59,6 +62,8 @@ __all__ = [
     "knn_graph_naive",
     "knn_gather",
     "knn_gather_naive",
+    "knn_max",
+    "knn_max_naive",
     "gather_points",
     "gather_points_naive",
     "farthest_point_sample",

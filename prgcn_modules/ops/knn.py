@@ -1,8 +1,10 @@
 """k-nearest neighbours on batched, points-last clouds, and the gathers that go with them.
 
 Public: :class:`KNN`, :func:`knn_points`, :func:`knn_graph`, :func:`knn_gather`,
-:func:`gather_points`, and their slow oracles :func:`knn_points_naive`,
-:func:`knn_graph_naive`, :func:`knn_gather_naive`, :func:`gather_points_naive`.
+:func:`knn_max` (the max over the neighbours, with a backward that never builds the gathered
+tensor), :func:`gather_points`, and their slow oracles :func:`knn_points_naive`,
+:func:`knn_graph_naive`, :func:`knn_gather_naive`, :func:`knn_max_naive`,
+:func:`gather_points_naive`.
 
 How the search runs (``backend="auto"``), chosen by measurement on a 2-core CPU
 (benchmarks/ops.py, docs/benchmarks.md):
@@ -69,6 +71,8 @@ __all__ = [
     "knn_graph_naive",
     "knn_gather",
     "knn_gather_naive",
+    "knn_max",
+    "knn_max_naive",
     "gather_points",
     "gather_points_naive",
     "KNN_BACKENDS",
@@ -495,6 +499,52 @@ def knn_gather(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return _gather_unchecked(values, idx)
 
 
+def knn_max(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """The largest neighbour value per channel: ``out[b, i, c] = max_j values[b, idx[b, i, j], c]``.
+
+    Equal to ``knn_gather(values, idx).amax(dim=2)``. With gradients on, the forward pass keeps
+    only the winning point per ``(b, i, c)`` (not the gathered tensor), and the backward pass
+    adds each output gradient to its winner, ``O(B·P·C)`` work instead of the gather's
+    ``O(B·P·k·C)`` zero fill, scatter and index-add. Of tied values the one with the lowest
+    ``j`` wins (``amax`` shares the gradient among ties; their sum is the same).
+
+    Args:
+        values: ``(B, N, C)`` floating per-point values.
+        idx: ``(B, P, k)`` integer indices in ``[0, N)``.
+
+    Returns:
+        ``(B, P, C)``.
+    """
+    values = _check_values(values)
+    idx = check_index(idx, "idx", ndim=3)
+    _check_index_against(values, idx)
+    if not values.is_floating_point():
+        raise DTypeError(f"values must be a floating tensor; got {values.dtype}")
+    if torch.is_grad_enabled() and values.requires_grad and not capturing_graph():
+        return _KnnMax.apply(values, idx)
+    return _gather_unchecked(values, idx).amax(dim=2)
+
+
+class _KnnMax(torch.autograd.Function):
+    """:func:`knn_max` with the winner-only backward (first-order gradients)."""
+
+    @staticmethod
+    def forward(ctx, values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        best, where = _gather_unchecked(values, idx).max(dim=2)  # (B, P, C) each
+        winner = torch.gather(idx, 2, where)  # (B, P, C): the point that won each channel
+        ctx.save_for_backward(winner)
+        ctx.count = values.shape[1]
+        return best
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: torch.Tensor):
+        (winner,) = ctx.saved_tensors
+        B, _, C = grad.shape
+        out = grad.new_zeros(B, ctx.count, C).scatter_add_(1, winner, grad)
+        return out, None
+
+
 def gather_points(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """Gather a subset of points: ``out[b, s] = values[b, idx[b, s]]``.
 
@@ -582,6 +632,12 @@ def _knn_naive(query, points, k, query_lengths, point_lengths, exclude_self) -> 
         else torch.zeros(batch, num_query, k, dtype=torch.int64, device=query.device)
     )
     return KNN(dists, idx)
+
+
+def knn_max_naive(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Slow oracle of :func:`knn_max`: the python-loop gather, then ``amax`` over the
+    neighbours."""
+    return knn_gather_naive(values, idx).amax(dim=2)
 
 
 def knn_gather_naive(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

@@ -66,22 +66,27 @@ def test_fast_form_equals_gather_form(norm, training, batch):
 
 
 def test_fast_form_never_gathers_the_input_width(monkeypatch):
-    widths = []
-    real_gather = edgeconv_module.knn_gather
+    calls = []
+    for name in ("knn_gather", "knn_max"):
+        real = getattr(edgeconv_module, name)
 
-    def recording_gather(values, idx):
-        widths.append(values.shape[-1])
-        return real_gather(values, idx)
+        def recording(values, idx, _real=real, _name=name):
+            calls.append((_name, values.shape[-1]))
+            return _real(values, idx)
 
-    monkeypatch.setattr(edgeconv_module, "knn_gather", recording_gather)
+        monkeypatch.setattr(edgeconv_module, name, recording)
     layer = _layer(in_channels=6, out_channels=16)
     for training in (True, False):
         layer.train(training)
         layer(torch.randn(2, 10, 6))
-    assert widths == [16, 16]  # the (B, N, k, 2C) edge tensor is never built
-    widths.clear()
+    # BatchNorm in both modes: only the max over C_out-wide values; no edge tensor at all
+    assert calls == [("knn_max", 16), ("knn_max", 16)]
+    calls.clear()
+    _layer(in_channels=6, out_channels=16, norm="group", num_groups=4)(torch.randn(2, 10, 6))
+    assert calls == [("knn_gather", 16)]  # GroupNorm: the (B, N, k, C_out) edges, not 2C
+    calls.clear()
     layer.forward_naive(torch.randn(2, 10, 6))
-    assert widths == [6]
+    assert calls == [("knn_gather", 6)]
 
 
 def test_graph_sources():
@@ -243,3 +248,68 @@ def test_bad_input():
         EdgeConv(5, 6, norm="group", num_groups=4)
     with pytest.raises(InputError, match="out_channels must be >= 1"):
         EdgeConv(5, 0)
+
+
+@pytest.mark.parametrize("momentum", [0.1, None])
+@pytest.mark.parametrize("adjacency", [True, False])
+def test_batchnorm_train_mode_matches_torch_batchnorm_statistics_and_gradients(
+    momentum, adjacency, monkeypatch
+):
+    """Train-mode BatchNorm without the edge tensor: outputs, every gradient, the running
+    statistics and the batch counter equal those of the gather form (which calls
+    ``nn.BatchNorm1d`` on the edges), step after step, with padding and a repeated neighbour;
+    neighbour sums from the edge-count matmul and from the gathered values alike."""
+    if not adjacency:
+        monkeypatch.setattr(edgeconv_module, "ADJACENCY_MAX_POINTS", 0)
+    fast = _layer(in_channels=4, out_channels=6, k=3).double().train()
+    fast.norm.momentum = momentum
+    naive = _layer(in_channels=4, out_channels=6, k=3).double().train()
+    naive.norm.momentum = momentum
+    naive.load_state_dict(fast.state_dict())
+    lengths = torch.tensor([7, 5])
+    for step in range(3):
+        features = torch.randn(2, 7, 4, dtype=torch.float64) * (step + 1) + step
+        idx = knn_graph(features, 3, include_self=True, lengths=lengths)
+        idx[1, 0, 2] = idx[1, 0, 1]  # a neighbour counted twice
+        weights = torch.randn(2, 7, 6, dtype=torch.float64)
+        fast.zero_grad()
+        naive.zero_grad()
+        out = fast(features, idx=idx, lengths=lengths)
+        ref = naive.forward_naive(features, idx=idx, lengths=lengths)
+        torch.testing.assert_close(out, ref, rtol=1e-10, atol=1e-10)
+        (out * weights).sum().backward()
+        (ref * weights).sum().backward()
+        for (name, p), q in zip(fast.named_parameters(), naive.parameters(), strict=True):
+            torch.testing.assert_close(p.grad, q.grad, rtol=1e-9, atol=1e-10, msg=name)
+        for name in ("running_mean", "running_var", "num_batches_tracked"):
+            torch.testing.assert_close(
+                getattr(fast.norm, name), getattr(naive.norm, name), rtol=1e-10, atol=1e-12
+            )
+    assert int(fast.norm.num_batches_tracked) == 3
+
+
+def test_batchnorm_train_mode_one_edge_is_refused_like_batchnorm():
+    layer = _layer(k=1).train()
+    with pytest.raises(ValueError, match="more than 1 value per channel"):
+        layer(torch.randn(1, 1, 5), idx=torch.zeros(1, 1, 1, dtype=torch.long))
+
+
+def test_bf16_autocast_train_mode_is_close_to_the_gather_form():
+    layer = _layer(in_channels=16, out_channels=32, k=8).train()
+    features = torch.randn(4, 40, 16)
+    idx = knn_graph(features, 8, include_self=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        fast = layer(features, idx=idx).float()
+        naive = layer.forward_naive(features, idx=idx).float()
+    assert (fast - naive).abs().max() < 0.05 * naive.abs().max()
+
+
+def test_edge_batch_norm_path_gives_the_same_values(monkeypatch):
+    """``EdgeConv.edge_free_batch_norm = False`` (the benchmarks' before path) normalises the
+    edge tensor itself: same outputs and running statistics as the default."""
+    default, edges = _layer(), _layer()
+    features = torch.randn(3, 12, 5)
+    out = default.train()(features)
+    monkeypatch.setattr(EdgeConv, "edge_free_batch_norm", False)
+    torch.testing.assert_close(edges.train()(features), out, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(edges.norm.running_var, default.norm.running_var)

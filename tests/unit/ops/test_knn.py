@@ -19,6 +19,8 @@ from prgcn_modules.ops import (
     knn_gather_naive,
     knn_graph,
     knn_graph_naive,
+    knn_max,
+    knn_max_naive,
     knn_points,
     knn_points_naive,
 )
@@ -385,3 +387,45 @@ def test_gathers_accept_int32_indices_and_integer_values():
 def test_gathers_reject_bad_input(func, values, idx, error, match):
     with pytest.raises(error, match=match):
         func(values, idx)
+
+
+# -- knn_max -----------------------------------------------------------------------------------
+
+
+def test_knn_max_equals_the_gather_then_amax_and_its_oracle():
+    torch.manual_seed(0)
+    values = torch.randn(2, 9, 5, dtype=torch.float64)
+    idx = torch.randint(0, 9, (2, 7, 4))
+    expected = knn_gather(values, idx).amax(dim=2)
+    torch.testing.assert_close(knn_max(values, idx), expected, rtol=0, atol=0)
+    torch.testing.assert_close(knn_max_naive(values, idx), expected, rtol=0, atol=0)
+    grad_values = values.clone().requires_grad_(True)
+    out = knn_max(grad_values, idx)
+    torch.testing.assert_close(out.detach(), expected, rtol=0, atol=0)
+    assert torch.autograd.gradcheck(lambda v: knn_max(v, idx), (grad_values,), eps=1e-6)
+
+
+def test_knn_max_gradient_goes_to_the_winner_and_sums_like_amax_on_ties():
+    values = torch.tensor([[[1.0, 5.0], [3.0, 5.0], [2.0, 0.0]]], requires_grad=True)
+    idx = torch.tensor([[[0, 1, 2], [2, 2, 0]]])  # point 2 twice in the second row
+    out = knn_max(values, idx)
+    torch.testing.assert_close(out, torch.tensor([[[3.0, 5.0], [2.0, 5.0]]]))
+    (grad,) = torch.autograd.grad((out * torch.tensor([[[1.0, 2.0], [3.0, 4.0]]])).sum(), values)
+    # channel 0: row 0's max is point 1 (1), row 1's is point 2 (3, once for its two copies);
+    # channel 1: points 0 and 1 tie at 5 in row 0 (the lower j, point 0, wins), row 1: point 0
+    torch.testing.assert_close(grad, torch.tensor([[[0.0, 6.0], [1.0, 0.0], [3.0, 0.0]]]))
+    reference = values.detach().clone().requires_grad_(True)
+    amax = knn_gather(reference, idx).amax(dim=2)
+    (grad_amax,) = torch.autograd.grad(
+        (amax * torch.tensor([[[1.0, 2.0], [3.0, 4.0]]])).sum(), reference
+    )
+    torch.testing.assert_close(grad.sum(dim=1), grad_amax.sum(dim=1))  # same total per channel
+
+
+def test_knn_max_bad_input():
+    with pytest.raises(DTypeError, match="floating"):
+        knn_max(torch.zeros(1, 3, 2, dtype=torch.long), torch.zeros(1, 2, 2, dtype=torch.long))
+    with pytest.raises(ShapeError, match="idx"):
+        knn_max(torch.zeros(1, 3, 2), torch.zeros(1, 2, dtype=torch.long))
+    with pytest.raises(InputError):
+        knn_max(torch.zeros(1, 3, 2), torch.full((1, 2, 2), 3))
