@@ -2,6 +2,7 @@
 
     python benchmarks/training.py               # demo and paper-size models, 4 timed steps each
     python benchmarks/training.py --steps 2     # quicker
+    python benchmarks/training.py --repeats 3   # each row three times, its best kept
 
 Each row is :func:`prgcn_modules.engine.bench.benchmark_training` (the trainer's own joint
 step: texture encoder, PRN, MMF-GCN, heads, losses, backward, Adam, the discriminator step;
@@ -15,8 +16,9 @@ autocast; the "shipped" row is what ``prgcn demo`` and ``configs/lmo.yaml`` trai
 EdgeConv's train-mode BatchNorm on the ``(B, N, k, C)`` edge tensor (the path until
 2026-12-21, ``EdgeConv.edge_free_batch_norm = False``; every row before it runs that path too),
 then from sums over the points (the default since). Rows alternate model by model, so a busy
-machine slows both sides alike; the ratio column is against the "before" row of the same
-model, measured in the same run.
+machine slows both sides alike; with ``--repeats R`` the whole sequence runs R times and each
+row keeps its best rate (noise only ever slows a row down). The ratio column is against the
+"before" row of the same model, measured in the same run.
 """
 
 from __future__ import annotations
@@ -51,36 +53,42 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=4)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args()
-    rows = []
-    for name, size in (("demo", DEMO), ("paper", PAPER)):
-        base = None
-        for label, model, bf16, edge_free in (
-            ("before (native crops, hypotheses, fp32)", {**size, **BEFORE}, False, False),
-            ("after (64² crops, coordinates, fp32)", {**size, **AFTER}, False, False),
-            ("after (64² crops, coordinates, bf16)", {**size, **AFTER}, True, False),
-            ("shipped (32², votes, colour skip, bf16), edge BN", {**size, **SHIPPED}, True, False),
-            ("shipped, edge-free BN (default)", {**size, **SHIPPED}, True, True),
-        ):
-            EdgeConv.edge_free_batch_norm = edge_free
-            config = demo_config(overrides=[f"train.bf16={str(bf16).lower()}"])
-            config = dataclasses.replace(config, model=model)  # the row's whole model section
-            result = benchmark_training(
-                config, batch_size=32, steps=args.steps, threads=args.threads, print_fn=None
-            )
-            rate = result["samples_per_second"]
-            base = base or rate
-            rows.append((name, label, rate, rate / base))
-            print(f"{name:5s} {label:50s} {rate:7.2f} samples/s  {rate / base:5.2f}x", flush=True)
+    paths = (
+        ("before (native crops, hypotheses, fp32)", BEFORE, False, False),
+        ("after (64² crops, coordinates, fp32)", AFTER, False, False),
+        ("after (64² crops, coordinates, bf16)", AFTER, True, False),
+        ("shipped (32², votes, colour skip, bf16), edge BN", SHIPPED, True, False),
+        ("shipped, edge-free BN (default)", SHIPPED, True, True),
+    )
+    best: dict[tuple[str, str], float] = {}
+    for repeat in range(args.repeats):
+        for name, size in (("demo", DEMO), ("paper", PAPER)):
+            for label, section, bf16, edge_free in paths:
+                EdgeConv.edge_free_batch_norm = edge_free
+                config = demo_config(overrides=[f"train.bf16={str(bf16).lower()}"])
+                # the row's whole model section
+                config = dataclasses.replace(config, model={**size, **section})
+                result = benchmark_training(
+                    config, batch_size=32, steps=args.steps, threads=args.threads, print_fn=None
+                )
+                rate = result["samples_per_second"]
+                best[name, label] = max(rate, best.get((name, label), 0.0))
+                print(f"{repeat} {name:5s} {label:50s} {rate:7.2f} samples/s", flush=True)
+    EdgeConv.edge_free_batch_norm = True
     print()
     print(
         f"{platform.node()} {time.strftime('%Y-%m-%d')} torch {torch.__version__}, "
-        f"{args.threads} threads, batch 32, {args.steps} timed steps"
+        f"{args.threads} threads, batch 32, {args.steps} timed steps, best of {args.repeats}"
     )
     print("| model | path | samples/s | vs before |")
     print("|---|---|--:|--:|")
-    for name, label, rate, ratio in rows:
-        print(f"| {name} | {label} | {rate:.2f} | {ratio:.2f}× |")
+    for name in ("demo", "paper"):
+        base = best[name, paths[0][0]]
+        for label, *_ in paths:
+            rate = best[name, label]
+            print(f"| {name} | {label} | {rate:.2f} | {rate / base:.2f}× |")
 
 
 if __name__ == "__main__":
