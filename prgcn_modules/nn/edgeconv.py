@@ -365,7 +365,8 @@ class EdgeConv(nn.Module):
         if self.norm is None:
             ones = self.lin.weight.new_ones(self.out_channels)
             return ones, torch.zeros_like(ones)
-        if isinstance(self.norm, nn.BatchNorm1d) and not self.training:
+        if isinstance(self.norm, nn.BatchNorm1d) and not self.norm.training:
+            # the norm's own mode decides (train.frozen_norm puts only the norms in eval mode)
             bn = self.norm
             if bn.running_var is None or bn.running_mean is None:
                 return None

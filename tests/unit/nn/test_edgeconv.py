@@ -313,3 +313,17 @@ def test_edge_batch_norm_path_gives_the_same_values(monkeypatch):
     monkeypatch.setattr(EdgeConv, "edge_free_batch_norm", False)
     torch.testing.assert_close(edges.train()(features), out, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(edges.norm.running_var, default.norm.running_var)
+
+
+def test_frozen_batchnorm_in_a_training_layer_uses_the_running_statistics():
+    """``train.frozen_norm`` puts only the norms in eval mode: the layer, in train mode, must
+    then normalise with the running statistics and leave them unchanged, as the gather form
+    (``nn.BatchNorm1d`` in eval mode on the edges) does."""
+    layer = _layer().train()
+    layer.norm.eval()
+    before = layer.norm.running_mean.clone()
+    features = torch.randn(2, 12, 5)
+    torch.testing.assert_close(
+        layer(features), layer.forward_naive(features), atol=1e-5, rtol=1e-5
+    )
+    assert torch.equal(layer.norm.running_mean, before)
