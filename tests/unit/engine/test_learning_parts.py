@@ -120,6 +120,17 @@ def test_evaluation_scores_the_baseline_on_the_same_samples_and_compares():
     assert "beats the trivial baseline by 100.0 points" in text
     same = compare_to_baseline(result.baseline, result.baseline)
     assert "has NOT learnt" in same
+    # a preset with published results adds them, labelled as another setting; others do not
+    assert "Published" not in text and "Published" not in compare_to_baseline(
+        result.report, result.baseline, preset="ycbv"
+    )
+    lmo = compare_to_baseline(result.report, result.baseline, preset="lmo")
+    assert lmo.startswith(text)
+    published = lmo[len(text) :]
+    assert "a different setting" in published and "for reference only" in published
+    assert "PR-GCN (Zhou et al., ICCV 2021, Table 3) 65.0" in published
+    assert "PVN3D (same table) 63.2" in published
+    assert "This run: 100.0." in published  # the model's own mean ADD(-S) AUC, exact poses
 
 
 # ------------------------------------------------------------------ learning-rate schedule
