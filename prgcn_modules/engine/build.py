@@ -22,6 +22,7 @@ import inspect
 import json
 import os
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -470,6 +471,22 @@ def build_model(config: RunConfig, *, num_objects: int) -> torch.nn.Module:
     return model
 
 
+def _legacy_translation(config: RunConfig, weights: Mapping[str, Any]) -> RunConfig:
+    """A coordinate-head PR-GCN saved before the per-point translation votes (2026-12-21) has
+    no ``model.translation`` and no vote weights: it was a ``"fit"`` model, and loads as one
+    (the new default, ``"offset"``, would miss the ``head.translation_head`` weights)."""
+    model = config.model
+    if (
+        model.get("type", DEFAULT_MODEL_TYPE) == "prgcn"
+        and model.get("head") == "coordinates"
+        and "translation" not in model
+        and isinstance(weights, Mapping)
+        and not any("translation_head." in str(key) for key in weights)
+    ):
+        return replace(config, model={**model, "translation": "fit"})
+    return config
+
+
 def load_trained_model(
     path: str | os.PathLike[str], *, device: torch.device | str = "cpu"
 ) -> tuple[torch.nn.Module, dict[str, Any], RunConfig]:
@@ -485,6 +502,7 @@ def load_trained_model(
         config = config_from_dict(RunConfig, state["config"])
     except ConfigError as error:
         raise CheckpointError(f"checkpoint {path} holds an unusable config: {error}") from error
+    config = _legacy_translation(config, state["model"])
     objects = state["objects"]
     try:
         model = build_model(config, num_objects=len(objects["obj_ids"]))

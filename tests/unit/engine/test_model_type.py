@@ -217,3 +217,24 @@ def test_old_checkpoints_without_a_type_are_prgcn(tmp_path):
     path = save_checkpoint(tmp_path / "old.pt", state)
     loaded, _, loaded_config = load_trained_model(path)
     assert type(loaded) is PRGCN and loaded_config.model["type"] == "prgcn"
+
+
+def test_coordinate_head_checkpoints_from_before_the_votes_load_as_fit(tmp_path):
+    """A coordinate-head model saved before ``model.translation`` existed has no vote weights:
+    it loads as ``translation="fit"``, with its weights; a current one keeps its votes."""
+    cfg = config(*SMALL, "model.head=coordinates", "model.translation=fit")
+    model = build_model(cfg, num_objects=2)
+    data = config_to_dict(cfg)
+    del data["model"]["translation"]  # as written before the votes existed
+    state = {"model": model.state_dict(), "config": data, "objects": {"obj_ids": [1, 2]}}
+    path = save_checkpoint(tmp_path / "old.pt", state)
+    loaded, _, loaded_config = load_trained_model(path)
+    assert loaded_config.model["translation"] == "fit" and loaded.head.translation == "fit"
+    for name, tensor in model.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[name], tensor)
+    votes = build_model(config(*SMALL, "model.head=coordinates"), num_objects=2)
+    data = config_to_dict(config(*SMALL, "model.head=coordinates"))
+    assert "translation" not in data["model"]  # the default: votes, and their weights
+    state = {"model": votes.state_dict(), "config": data, "objects": {"obj_ids": [1, 2]}}
+    loaded, _, loaded_config = load_trained_model(save_checkpoint(tmp_path / "new.pt", state))
+    assert "translation" not in loaded_config.model and loaded.head.translation == "offset"
