@@ -522,9 +522,9 @@ class SkippingDataset(Dataset):
             message names the argument).
     """
 
-    #: what one index is, and what it yields, for the messages (``IndexError``, and the
-    #: :class:`DatasetError` when no entry yields a sample)
-    _entry, _yields = "sample", "instance ... a sample"
+    #: for the messages: what ``len`` counts (``IndexError``), and what an entry is and yields
+    #: (the :class:`DatasetError` when none yields anything)
+    _counted, _entry, _yields = "samples", "instance", "a sample"
 
     def __init__(
         self, bop_dataset: BopDataset, *, seed: int, min_points: int, **counts: int
@@ -549,15 +549,15 @@ class SkippingDataset(Dataset):
 
     def __getitem__(self, index: int):
         if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for {len(self)} {self._entry}s")
+            raise IndexError(f"index {index} out of range for {len(self)} {self._counted}")
         index %= len(self)
         for step in range(len(self)):
             sample = self.sample((index + step) % len(self))
             if sample is not None:
                 return sample
-        what, yields = self._yields.split(" ... ")
         raise DatasetError(
-            f"no {what} of {self.bop.root} yields {yields} ({self.runtime_stats.summary()})"
+            f"no {self._entry} of {self.bop.root} yields {self._yields} "
+            f"({self.runtime_stats.summary()})"
         )
 
 

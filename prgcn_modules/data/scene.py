@@ -515,7 +515,7 @@ class SceneSampleDataset(SkippingDataset):
     replaced by the next one and counted in :attr:`runtime_stats`.
     """
 
-    _entry, _yields = "frame", "frame ... a scene sample"
+    _counted, _entry, _yields = "frames", "frame", "a scene sample"
 
     def __init__(
         self,

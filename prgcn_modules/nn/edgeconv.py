@@ -329,7 +329,6 @@ class EdgeConv(nn.Module):
         centre_weights = weights[..., None] * K
         share_a = (degree * a).sum(dim=(0, 1)) / count
         share_c = (centre_weights * c).sum(dim=(0, 1)) / count
-        mean = share_a + share_c
         a_c, c_c = a - share_a, c - share_c  # e_ij − mean = a'_j + c'_i
         sums_c = neighbour_sum - K * share_a  # Σ_{j ∈ N(i)} a'_j
         residual = (  # Σ (a'_j + c'_i) / n: zero but for rounding
@@ -341,7 +340,7 @@ class EdgeConv(nn.Module):
             + (centre_weights * c_c.square()).sum(dim=(0, 1))
         ) / count
         var = (square - residual.square()).clamp_min(0.0)
-        mean = mean + residual
+        mean = share_a + share_c + residual
         if bn.training and bn.track_running_stats and bn.running_mean is not None:
             with torch.no_grad():
                 factor = 0.0 if bn.momentum is None else bn.momentum
