@@ -1,11 +1,11 @@
-"""Per-object inference time of PR-GCN on CPU: the paper's Table 6 rows and more.
+"""Per-object inference time of PR-GCN on CPU: the paper's Table 4 rows and more.
 
     python benchmarks/inference.py            # the full run (a few minutes on 2 cores)
     python benchmarks/inference.py --quick    # a fast smoke run: few repeats, no B = 32 memory
 
 Setting: the Linemod configuration (N = 100 raw points, M = 512 refined, k = 30, 13 objects),
 a 160 × 160 RGB crop, ``torch.set_num_threads(2)``, eval mode under ``torch.inference_mode``.
-Rows (the paper's Table 6 measured PR 8 ms, PE 30 ms and the full pipeline 68 ms, with
+Rows (the paper's Table 4 measured PR 8 ms, PE 30 ms and the full pipeline 68 ms, with
 segmentation, on a GTX 1080 Ti; the goal here is the same numbers on 2 CPU cores):
 
 - PR: PRN, raw cloud → refined cloud;

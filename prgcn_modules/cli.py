@@ -266,7 +266,7 @@ def run_render_depth(args: argparse.Namespace) -> int:
 _STUDY_NAMES = ("generalization", "ablation", "prn-loss", "segmentation")  # engine.study.STUDIES
 
 _STUDY_EPILOG = """studies (prgcn study --list shows each one's variants and the paper's numbers):
-  generalization  Table 4: DenseFusion-style and PVN3D-style hosts with and without PRN /
+  generalization  Table 6: DenseFusion-style and PVN3D-style hosts with and without PRN /
                   MMF-GCN; ADD-S AUC and ADD-S < 2 cm
   ablation        Table 5: DGCNN baseline, + PRN, + MMF-GCN, full PR-GCN; ADD(-S)
   prn-loss        Table 8: without PRN, PRN-SR, PRN-MR; ADD(-S)

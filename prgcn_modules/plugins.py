@@ -119,12 +119,12 @@ class BuiltinPlugin:
 
         registry.register_module("prgcn", module=build_prgcn)
         registry.register_module("dgcnn-baseline", module=build_dgcnn_baseline)
-        for variant in VARIANTS:  # the DenseFusion-style host and its Table 4 variants
+        for variant in VARIANTS:  # the DenseFusion-style host and its Table 6 variants
             registry.register_module(variant, module=densefusion_factory(variant))
         from .adapters.pvn3d import VARIANTS as PVN3D_VARIANTS
         from .engine.build import pvn3d_factory
 
-        for variant in PVN3D_VARIANTS:  # the PVN3D-style host (scene models), Table 4
+        for variant in PVN3D_VARIANTS:  # the PVN3D-style host (scene models), Table 6
             registry.register_module(variant, module=pvn3d_factory(variant))
 
     @hookimpl

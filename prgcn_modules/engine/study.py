@@ -1,28 +1,36 @@
 """``prgcn study NAME``: the paper's comparison tables, rerun on our data with the engine.
 
 A study is data (:class:`Study`): a list of :class:`Variant` (a name, a ``model`` section with
-its ``model.type``, the paper's number per metric), a shared base configuration (data, budget,
-evaluation) and the metrics of the paper's table. :func:`run_study` trains every
-(variant, seed) as one ordinary engine run (:func:`~prgcn_modules.engine.train.run_training`)
-in ``STUDY_DIR/VARIANT/seed-S/``, records its evaluation in ``study-result.json`` (atomic),
-and writes ``STUDY_DIR/table.md`` and ``table.json`` in the shape of the paper's table with the
-paper's numbers beside ours.
+its ``model.type``, the paper's number per paper metric), a shared base configuration (data,
+budget, evaluation), the metrics of the paper's table (``paper_metrics``) and the metric that
+ranks the rows (``primary_metric``, ADD(-S) AUC: :data:`PRIMARY_METRIC`). :func:`run_study`
+trains every (variant, seed) as one ordinary engine run
+(:func:`~prgcn_modules.engine.train.run_training`) in ``STUDY_DIR/VARIANT/seed-S/``, records its
+evaluation in ``study-result.json`` (atomic), and writes ``STUDY_DIR/table.md`` and
+``table.json`` in the shape of the paper's table: ours on the ranking metric and on each of the
+paper's metrics, the paper's numbers beside them.
 
 - Rerunning the same command skips finished runs and resumes an interrupted one from its last
   checkpoint (``resume="auto"``); a finished run made with another configuration is refused
   (use another ``--out``).
 - Several seeds: each cell is the mean over seeds ± the sample standard deviation (ddof 1). A
-  difference to the reference variant not larger than the two spreads added together is a
-  **tie**; with one seed there is no spread, so no verdict.
+  variant is **better** or **worse** than its reference when the difference of the means is
+  larger than twice its standard error, ``sqrt(s_a²/n_a + s_b²/n_b)``, a **tie** otherwise
+  (:func:`compare_to_reference`); with one seed there is no spread, so no verdict. Every
+  compared row also states the smallest difference its seeds can resolve and the seeds per row
+  that would resolve 1 and 2 points (:func:`resolution`).
 - A variant whose ADD(-S) < 0.1 d (:data:`LEARN_METRIC`) does not beat the trivial baseline
   (which every evaluation reports, :mod:`prgcn_modules.engine.baseline`) by more than
   :data:`LEARN_MARGIN` points (or its spread, if larger) "did not learn"; when no variant
   learnt, the table says so instead of ranking them.
 - A variant whose model type is not registered (or that needs an evaluation option this version
   lacks) is a row "not run: ..." — never silently left out.
+- Scene models (and object models on a segmenter's masks) also record the found rate and the
+  segmentation's mean IoU (:class:`RunRecord`).
 
-The studies (:data:`STUDIES`): ``generalization`` (Table 4), ``ablation`` (Table 5),
-``prn-loss`` (Table 8), ``segmentation`` (Table 7). docs/studies.md explains the tables.
+The studies (:data:`STUDIES`), numbered as in the paper: ``generalization`` (Table 6,
+YCB-Video), ``ablation`` (Table 5, Linemod), ``segmentation`` (Table 7, YCB-Video),
+``prn-loss`` (Table 8, YCB-Video). docs/studies.md explains the tables.
 """
 
 from __future__ import annotations
@@ -52,6 +60,8 @@ __all__ = [
     "LEARN_MARGIN",
     "LEARN_METRIC",
     "PAPER_LABEL",
+    "PRIMARY_METRIC",
+    "RESOLVE_POINTS",
     "METRIC_TITLES",
     "Variant",
     "Study",
@@ -66,7 +76,10 @@ __all__ = [
     "select_variants",
     "scoped_overrides",
     "spread_of",
+    "standard_error",
     "compare_to_reference",
+    "seeds_needed",
+    "resolution",
     "has_learnt",
     "build_table",
     "format_table_markdown",
@@ -82,8 +95,18 @@ LEARN_METRIC = "add_or_adds_accuracy"
 """The metric the "did not learn" test reads, whatever the study's columns: ADD(-S) < 0.1 d,
 as the engine's own verdict (ADD-S AUC is lenient: the trivial baseline scores high on it)."""
 
-PAPER_LABEL = "paper (YCB-Video / LM-O, different data and budget)"
-"""How every paper number is labelled in a table."""
+PRIMARY_METRIC = "add_or_adds_auc"
+"""The metric that ranks the rows of every study (:attr:`Study.primary_metric`): ADD(-S) AUC,
+which sees a wrong rotation (ADD-S AUC, the paper's YCB-Video metric, is lenient: it forgives a
+symmetric-looking rotation, and the trivial baseline scores high on it)."""
+
+PAPER_LABEL = "paper ({dataset}, different data and budget)"
+"""How the paper's numbers are labelled in a table; ``{dataset}`` is the dataset of the paper's
+table (:attr:`Study.paper_dataset`), see :attr:`Study.paper_label`."""
+
+RESOLVE_POINTS = (1.0, 2.0)
+"""The differences (points) for which a table states the seeds per row that would resolve them
+(:func:`resolution`)."""
 
 METRIC_TITLES = {
     "adds_auc": "ADD-S AUC",
@@ -115,7 +138,8 @@ class Variant:
         name: the row's id and its folder name (letters, digits, ``_ . + -``).
         label: the paper's row title.
         model: the ``model`` section of its runs (``type`` plus that model's keywords).
-        paper: the paper's value per metric field, in percent (None: not reported / unknown).
+        paper: the paper's value per metric of the paper's table (:attr:`Study.paper_metrics`),
+            in percent; a metric the paper does not report for this row is left out.
         reference: the variant it is compared with (None: the study's reference; its own name
             marks a reference row).
         eval: ``eval.*`` overrides of its evaluation; ``{run:VARIANT}`` in a string value is
@@ -138,15 +162,43 @@ class Variant:
 
 @dataclass(frozen=True)
 class Study:
-    """A paper table to rerun: its variants, metrics (first = primary) and reference row."""
+    """A paper table to rerun: its variants, the paper's metrics and the reference row.
+
+    Attributes:
+        name: the study's name (``prgcn study NAME``).
+        title: the paper table's caption, shortened.
+        paper_table: the paper's table, by the paper's numbering, and its dataset
+            (``"Table 6 (YCB-Video)"``).
+        paper_metrics: the metrics the paper's table reports (its columns, in its order); the
+            ``paper`` values of the variants are on these.
+        variants: the rows.
+        reference: the row the others are compared with (a variant may name its own).
+        description: one line for ``prgcn study --list``.
+        paper_dataset: the dataset of the paper's table (in :attr:`paper_label`).
+        primary_metric: the metric that ranks the rows (Δ and verdict), ours only:
+            :data:`PRIMARY_METRIC` by default.
+    """
 
     name: str
     title: str
     paper_table: str
-    metrics: tuple[str, ...]
+    paper_metrics: tuple[str, ...]
     variants: tuple[Variant, ...]
     reference: str
     description: str = ""
+    paper_dataset: str = "YCB-Video"
+    primary_metric: str = PRIMARY_METRIC
+
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        """Our columns: the primary (ranking) metric, then each of the paper's metrics."""
+        rest = [m for m in self.paper_metrics if m != self.primary_metric]
+        return (self.primary_metric, *rest)
+
+    @property
+    def paper_label(self) -> str:
+        """How the paper's numbers are labelled (:data:`PAPER_LABEL` with the dataset)."""
+        return PAPER_LABEL.format(dataset=self.paper_dataset)
 
     def __post_init__(self) -> None:
         names = [v.name for v in self.variants]
@@ -167,10 +219,19 @@ class Study:
                     )
         if len(set(names)) != len(names):
             raise ConfigError(f"study {self.name!r}: duplicate variant names in {names}")
+        if not self.paper_metrics:
+            raise ConfigError(f"study {self.name!r}: paper_metrics names no metric")
         for metric in self.metrics:
             if metric not in METRIC_TITLES:
                 raise ConfigError(
                     f"study {self.name!r}: unknown metric {metric!r}; known: {list(METRIC_TITLES)}"
+                )
+        for variant in self.variants:
+            extra = sorted(set(variant.paper) - set(self.paper_metrics))
+            if extra:
+                raise ConfigError(
+                    f"study {self.name!r}: variant {variant.name!r} has paper values for "
+                    f"{extra}, which are not the paper's metrics {list(self.paper_metrics)}"
                 )
         if self.reference not in names:
             raise ConfigError(f"study {self.name!r}: reference {self.reference!r} not in {names}")
@@ -225,48 +286,49 @@ STUDY_BASE_CONFIG: dict[str, Any] = {
 per-run budget (:data:`DEFAULT_BUDGET_S`), a capped evaluation (320 samples, no plots, no BOP
 CSV) and no validation curves."""
 
-_T4 = "Table 4"
+_YCB = ("adds_auc", "adds_below")  # the paper's YCB-Video columns: ADD-S AUC, ADD-S < 2 cm
 STUDIES: dict[str, Study] = {
     study.name: study
     for study in (
         Study(
             name="generalization",
-            title="PRN and MMF-GCN in other frameworks",
-            paper_table="Table 4 (YCB-Video)",
-            metrics=("adds_auc", "adds_below"),
+            title="Generalization of PRN and MMF-GCN to other frameworks",
+            paper_table="Table 6 (YCB-Video)",
+            paper_metrics=_YCB,
             reference="densefusion",
             description="six variants: DenseFusion-style and PVN3D-style hosts "
-            "with and without PRN / MMF-GCN (ADD-S AUC, ADD-S < 2 cm)",
+            "with and without PRN / MMF-GCN (paper: ADD-S AUC, ADD-S < 2 cm)",
+            paper_dataset="YCB-Video",
             variants=(
                 Variant(
                     "densefusion",
                     "DenseFusion",
                     {"type": "densefusion", **_DENSEFUSION},
-                    {"adds_auc": 93.1},
+                    {"adds_auc": 93.1, "adds_below": 96.8},
                 ),
                 Variant(
                     "densefusion+prn",
                     "DenseFusion w/ PRN",
                     {"type": "densefusion+prn", **_DENSEFUSION},
-                    {"adds_auc": 94.1},
+                    {"adds_auc": 94.1, "adds_below": 97.2},
                 ),
                 Variant(
                     "densefusion+mmfgcn",
                     "DenseFusion w/ MMF-GCN",
                     {"type": "densefusion+mmfgcn", **_DENSEFUSION},
-                    {"adds_auc": 93.5},
+                    {"adds_auc": 93.5, "adds_below": 97.2},
                 ),
                 Variant(
                     "densefusion+both",
                     "DenseFusion w/ PRN + MMF-GCN",
                     {"type": "densefusion+both", **_DENSEFUSION},
-                    {"adds_auc": 94.9},
+                    {"adds_auc": 94.9, "adds_below": 98.1},
                 ),
                 Variant(
                     "pvn3d",
                     "PVN3D",
                     {"type": "pvn3d", **_PVN3D},
-                    {"adds_auc": 95.5},
+                    {"adds_auc": 95.5, "adds_below": 97.6},
                     reference="pvn3d",
                     settings=_PVN3D_SETTINGS,
                 ),
@@ -274,7 +336,7 @@ STUDIES: dict[str, Study] = {
                     "pvn3d+mmfgcn",
                     "PVN3D w/ MMF-GCN",
                     {"type": "pvn3d+mmfgcn", **_PVN3D},
-                    {"adds_auc": 96.2},
+                    {"adds_auc": 96.2, "adds_below": 98.4},
                     reference="pvn3d",
                     settings=_PVN3D_SETTINGS,
                 ),
@@ -282,71 +344,106 @@ STUDIES: dict[str, Study] = {
         ),
         Study(
             name="ablation",
-            title="PR-GCN ablation",
-            paper_table="Table 5",
-            metrics=("add_or_adds_accuracy", "adds_auc"),
+            title="Ablation of PRN and MMF-GCN",
+            paper_table="Table 5 (Linemod)",
+            paper_metrics=("add_or_adds_accuracy",),
             reference="dgcnn-baseline",
             description="the DGCNN baseline, + PRN, + MMF-GCN, the full PR-GCN "
-            "(ADD(-S) < 0.1 d)",
+            "(paper: ADD(-S) on Linemod)",
+            paper_dataset="Linemod",
             variants=(
                 Variant(
                     "dgcnn-baseline",
                     "baseline (DGCNN)",
                     {**_PRGCN, "type": "dgcnn-baseline", "use_prn": False},
+                    {"add_or_adds_accuracy": 94.8},
                 ),
                 Variant(
                     "baseline+prn",
                     "baseline + PRN",
                     {**_PRGCN, "type": "dgcnn-baseline", "use_prn": True},
+                    {"add_or_adds_accuracy": 96.8},
                 ),
                 Variant(
                     "baseline+mmfgcn",
                     "baseline + MMF-GCN",
                     {**_PRGCN, "use_prn": False},
+                    {"add_or_adds_accuracy": 96.9},
                 ),
-                Variant("prgcn", "PR-GCN (PRN + MMF-GCN)", dict(_PRGCN)),
+                Variant(
+                    "prgcn",
+                    "PR-GCN (PRN + MMF-GCN)",
+                    dict(_PRGCN),
+                    {"add_or_adds_accuracy": 98.9},
+                ),
             ),
         ),
         Study(
             name="prn-loss",
             title="PRN's loss: single- and multi-resolution",
-            paper_table="Table 8",
-            metrics=("add_or_adds_accuracy", "adds_auc"),
+            paper_table="Table 8 (YCB-Video)",
+            paper_metrics=_YCB,
             reference="no-prn",
             description="without PRN, PRN-SR (Chamfer at the finest resolution only), "
-            "PRN-MR (multi-resolution, the paper's) (ADD(-S) < 0.1 d)",
+            "PRN-MR (multi-resolution, the paper's) (paper: ADD-S AUC, ADD-S < 2 cm)",
+            paper_dataset="YCB-Video",
             variants=(
-                Variant("no-prn", "w/o PRN", {**_PRGCN, "use_prn": False}),
-                Variant("prn-sr", "PRN-SR", {**_PRGCN, "single_resolution": True}),
-                Variant("prn-mr", "PRN-MR", dict(_PRGCN)),
+                Variant(
+                    "no-prn",
+                    "w/o PRN",
+                    {**_PRGCN, "use_prn": False},
+                    {"adds_auc": 94.0, "adds_below": 97.1},
+                ),
+                Variant(
+                    "prn-sr",
+                    "PRN-SR",
+                    {**_PRGCN, "single_resolution": True},
+                    {"adds_auc": 94.6, "adds_below": 96.6},
+                ),
+                Variant(
+                    "prn-mr",
+                    "PRN-MR",
+                    dict(_PRGCN),
+                    {"adds_auc": 95.8, "adds_below": 98.5},
+                ),
             ),
         ),
         Study(
             name="segmentation",
-            title="Ground-truth masks against PVN3D segmentation",
-            paper_table="Table 7",
-            metrics=("add_or_adds_accuracy", "adds_auc"),
+            title="The segmentation used: ground-truth masks against PVN3D's segmentation",
+            paper_table="Table 7 (YCB-Video)",
+            paper_metrics=_YCB,
             reference="prgcn-gt-masks",
             description="on our data: PR-GCN and DenseFusion evaluated with ground-truth "
-            "masks and with masks from the PVN3D-style segmenter (ADD(-S) < 0.1 d)",
+            "masks and with masks from the PVN3D-style segmenter (paper: ADD-S AUC, "
+            "ADD-S < 2 cm)",
+            paper_dataset="YCB-Video",
             variants=(
-                Variant("prgcn-gt-masks", "PR-GCN, GT masks", dict(_PRGCN)),
+                Variant(
+                    "prgcn-gt-masks",
+                    "PR-GCN, GT masks",
+                    dict(_PRGCN),
+                    {"adds_auc": 96.9, "adds_below": 99.9},
+                ),
                 Variant(
                     "densefusion-gt-masks",
                     "DenseFusion, GT masks",
                     {"type": "densefusion", **_DENSEFUSION},
+                    {"adds_auc": 94.5, "adds_below": 98.1},
                     reference="densefusion-gt-masks",
                 ),
                 Variant(
                     "pvn3d-segmenter",
                     "PVN3D (the segmenter)",
                     {"type": "pvn3d", **_PVN3D},
+                    {"adds_auc": 95.5, "adds_below": 97.6},
                     reference="pvn3d-segmenter",
                     settings=_PVN3D_SETTINGS,
                 ),
                 Variant(
                     "prgcn-pvn3d-masks",
                     "PR-GCN, PVN3D segmentation",
+                    paper={"adds_auc": 95.8, "adds_below": 98.5},
                     reuse="prgcn-gt-masks",
                     eval={"masks": "segmenter:{run:pvn3d-segmenter}"},
                     reference="prgcn-gt-masks",
@@ -354,6 +451,7 @@ STUDIES: dict[str, Study] = {
                 Variant(
                     "densefusion-pvn3d-masks",
                     "DenseFusion, PVN3D segmentation",
+                    paper={"adds_auc": 91.8, "adds_below": 92.8},
                     reuse="densefusion-gt-masks",
                     eval={"masks": "segmenter:{run:pvn3d-segmenter}"},
                     reference="densefusion-gt-masks",
@@ -445,22 +543,66 @@ def spread_of(values: Sequence[float]) -> float | None:
     return statistics.stdev(values) if len(values) > 1 else None
 
 
-def compare_to_reference(
-    values: Sequence[float], reference: Sequence[float]
-) -> tuple[float, str]:
-    """``(difference of means, verdict)`` of a variant against its reference, in points.
-
-    The verdict is ``"better"`` / ``"worse"`` when the difference is larger than the two
-    spreads (sample std) added together, ``"tie"`` when it is not, and ``"no verdict (1 seed)"``
-    when either side has a single seed (no spread to judge by).
-    """
-    delta = statistics.fmean(values) - statistics.fmean(reference)
+def standard_error(values: Sequence[float], reference: Sequence[float]) -> float | None:
+    """Standard error of the difference of two means, ``sqrt(s_a²/n_a + s_b²/n_b)`` (``s``: the
+    sample std over seeds, ``n``: the number of seeds); None when either side has one seed."""
     mine, theirs = spread_of(values), spread_of(reference)
     if mine is None or theirs is None:
+        return None
+    return math.sqrt(mine**2 / len(values) + theirs**2 / len(reference))
+
+
+def compare_to_reference(values: Sequence[float], reference: Sequence[float]) -> tuple[float, str]:
+    """``(difference of means, verdict)`` of a variant against its reference, in points.
+
+    The verdict is ``"better"`` / ``"worse"`` when the difference is larger than twice its
+    standard error (:func:`standard_error`; for many seeds, a 95 % interval of the difference
+    that excludes zero, for few seeds a looser test than that), ``"tie"`` when it is not, and
+    ``"no verdict (1 seed)"`` when either side has a single seed (no spread to judge by). More
+    seeds shrink the standard error, so the rule gets sharper with them.
+    """
+    delta = statistics.fmean(values) - statistics.fmean(reference)
+    se = standard_error(values, reference)
+    if se is None:
         return delta, "no verdict (1 seed)"
-    if abs(delta) <= mine + theirs:
+    if abs(delta) <= 2.0 * se:
         return delta, "tie"
     return delta, "better" if delta > 0 else "worse"
+
+
+def seeds_needed(spread: float, reference_spread: float, difference: float) -> int:
+    """Seeds per row (the same number on both sides) for which :func:`compare_to_reference`'s
+    ``2·se`` comes down to ``difference`` points, given the two sample stds:
+    ``n ≥ 4·(s_a² + s_b²)/δ²``, rounded up, and at least 2 (one seed gives no verdict)."""
+    if difference <= 0:
+        raise ValueError(f"difference must be > 0 points; got {difference!r}")
+    needed = 4.0 * (spread**2 + reference_spread**2) / difference**2
+    return max(2, math.ceil(needed - 1e-9))  # 1e-9: 28.000000000004 is 28 seeds, not 29
+
+
+def resolution(
+    values: Sequence[float],
+    reference: Sequence[float],
+    differences: Sequence[float] = RESOLVE_POINTS,
+) -> dict[str, Any] | None:
+    """What a comparison's seeds can tell apart; None when either side has one seed.
+
+    Returns:
+        ``{"seeds": [n_a, n_b], "standard_error": se, "resolvable": 2·se`` (the smallest
+        difference of means the verdict calls better or worse with these seeds and spreads)
+        ``, "seeds_needed": {"1": n, "2": n}}`` (per difference in ``differences``, points:
+        :func:`seeds_needed` from the measured spreads).
+    """
+    se = standard_error(values, reference)
+    if se is None:
+        return None
+    mine, theirs = spread_of(values) or 0.0, spread_of(reference) or 0.0
+    return {
+        "seeds": [len(values), len(reference)],
+        "standard_error": se,
+        "resolvable": 2.0 * se,
+        "seeds_needed": {f"{d:g}": seeds_needed(mine, theirs, d) for d in differences},
+    }
 
 
 def has_learnt(values: Sequence[float], baseline: Sequence[float]) -> bool:
@@ -476,7 +618,13 @@ def has_learnt(values: Sequence[float], baseline: Sequence[float]) -> bool:
 
 @dataclass(frozen=True)
 class RunRecord:
-    """What one finished (variant, seed) run measured (``study-result.json``)."""
+    """What one finished (variant, seed) run measured (``study-result.json``).
+
+    ``found_rate`` (percent of the evaluated instances whose object the model found) and
+    ``mask_iou`` (the segmentation's mean IoU over instances, percent) exist for a scene model
+    and for an object model evaluated on a segmenter's masks (``eval.masks``); None otherwise,
+    and in the files of older versions, which still load.
+    """
 
     variant: str
     seed: int
@@ -490,12 +638,16 @@ class RunRecord:
     ended_by: str
     resumed_from: str | None
     fingerprint: str
+    found_rate: float | None = None  # percent: 100 * (1 - missed / instances)
+    mask_iou: float | None = None  # percent: mean IoU of the masks over the instances
 
     @classmethod
     def read(cls, path: Path) -> RunRecord:
-        """The record in a ``study-result.json`` file."""
+        """The record in a ``study-result.json`` file (a field it lacks takes its default)."""
         data = json.loads(path.read_text(encoding="utf-8"))
-        return cls(**{f.name: data[f.name] for f in dataclasses.fields(cls)})
+        optional = {"found_rate", "mask_iou"}  # newer than the first files: default None
+        names = [f.name for f in dataclasses.fields(cls)]
+        return cls(**{name: data[name] for name in names if name in data or name not in optional})
 
 
 @dataclass
@@ -568,9 +720,7 @@ def _settings_of(study: Study, variant: Variant) -> list[str]:
     return [*reused, *variant.settings]
 
 
-def scoped_overrides(
-    overrides: Sequence[str], *, variant: str, model_type: str
-) -> list[str]:
+def scoped_overrides(overrides: Sequence[str], *, variant: str, model_type: str) -> list[str]:
     """The ``--set`` overrides that apply to one variant.
 
     ``key=value`` applies to every variant; ``PATTERN:key=value`` only to the variants whose
@@ -642,6 +792,23 @@ def _evaluate_reused(config: RunConfig, source_dir: Path, run_dir: Path, print_f
         output_dir=run_dir / "eval",
         print_fn=print_fn,
     )
+
+
+def _finding(config: RunConfig, evaluation: Any) -> tuple[float | None, float | None]:
+    """``(found rate, mask IoU)`` in percent of one evaluation: for a scene model or an object
+    model on a segmenter's masks (None, None for ground-truth masks, where nothing is found)."""
+    from .build import registered_batch_kind
+    from .config import segmenter_path
+
+    iou = getattr(evaluation, "mask_iou", None)
+    mask_iou = None if iou is None else float(iou) * 100.0
+    scene = registered_batch_kind(config) == "scene"
+    segmented = segmenter_path(getattr(config.eval, "masks", "gt")) is not None
+    instances = len(evaluation.records)
+    if not (scene or segmented) or instances == 0:
+        return None, mask_iou
+    missed = int(getattr(evaluation, "missed", 0) or 0)
+    return 100.0 * (1.0 - missed / instances), mask_iou
 
 
 def _progress_line(variant: str, seed: int, state: str, seconds: float | None = None) -> str:
@@ -789,6 +956,7 @@ def run_study(
                     f"{config.data.eval_split!r} split in the dataset, and train.eval_at_end?)"
                 )
             names = list(METRIC_TITLES)
+            found_rate, mask_iou = _finding(config, evaluation)
             record = RunRecord(
                 variant=variant.name,
                 seed=seed,
@@ -806,6 +974,8 @@ def run_study(
                 ended_by=ended_by,
                 resumed_from=resumed,
                 fingerprint=fingerprint,
+                found_rate=found_rate,
+                mask_iou=mask_iou,
             )
             atomic_write_text(result_path, json.dumps(dataclasses.asdict(record), indent=2) + "\n")
             records[variant.name].append(record)
@@ -848,6 +1018,21 @@ def _dataset_text(config: RunConfig | None) -> str:
 # the table
 
 
+def _summary(mean_values: Sequence[float | None]) -> dict[str, Any] | None:
+    """``{"values", "mean", "spread"}`` of the seeds' values that exist; None if none does."""
+    present = [float(v) for v in mean_values if v is not None]
+    if not present:
+        return None
+    return {"values": present, "mean": statistics.fmean(present), "spread": spread_of(present)}
+
+
+def _sign(value: float) -> int:
+    return (value > 0) - (value < 0)
+
+
+_DIRECTION = {1: "better", -1: "worse", 0: "no different"}
+
+
 def build_table(
     study: Study,
     variants: Sequence[Variant],
@@ -859,14 +1044,22 @@ def build_table(
     dataset: str,
     machine: str,
 ) -> dict[str, Any]:
-    """The study's table as a JSON-ready dict (``table.json``), from the runs' records.
+    """The study's table as a JSON-ready dict (``table.json``, version 2), from the records.
 
     Each row: the variant, its model type, state (``"run"`` or ``"not run: ..."``), per metric
-    the seeds' values, mean and spread, the paper's value, and against its reference the
-    difference of the primary metric's means and the verdict (``"reference"``, ``"better"``,
-    ``"worse"``, ``"tie"``, ``"no verdict (1 seed)"``, ``"did not learn"``, ``"not ranked"``).
+    of ours (:attr:`Study.metrics`: the primary metric, then the paper's) the seeds' values,
+    mean and spread; the found rate and mask IoU (None where not measured); the paper's value
+    per paper metric and its difference to the paper's reference row (``paper_delta``, on the
+    first paper metric); against its reference the difference of the primary metric's means
+    and the verdict (``"reference"``, ``"better"``, ``"worse"``, ``"tie"``, ``"no verdict (1
+    seed)"``, ``"did not learn"``, ``"not ranked"``), what the seeds can resolve
+    (``resolution``, :func:`resolution`) and whether the direction agrees with the paper's
+    (``paper_direction_agrees``, for a better / worse verdict). The table also carries the
+    lines under it: ``resolution_notes``, ``direction_notes`` and a one-sentence ``summary``.
     """
-    primary = study.metrics[0]
+    primary = study.primary_metric
+    paper_first = study.paper_metrics[0]
+    labels = {v.name: v.label for v in study.variants}
     values = {
         name: {m: [r.metrics[m] for r in runs] for m in study.metrics}
         for name, runs in records.items()
@@ -888,6 +1081,14 @@ def build_table(
     rows = []
     for variant in variants:
         source = study.variant(variant.reuse) if variant.reuse else variant
+        reference = study.reference_of(variant)
+        paper = {m: variant.paper.get(m) for m in study.paper_metrics}
+        paper_reference = study.variant(reference).paper.get(paper_first)
+        paper_delta = (
+            None
+            if reference == variant.name or paper[paper_first] is None or paper_reference is None
+            else paper[paper_first] - paper_reference
+        )
         row: dict[str, Any] = {
             "variant": variant.name,
             "label": variant.label,
@@ -895,28 +1096,32 @@ def build_table(
             "reuses": variant.reuse,
             "eval": dict(variant.eval),
             "settings": _settings_of(study, variant),
-            "reference": study.reference_of(variant),
-            "paper": {m: variant.paper.get(m) for m in study.metrics},
+            "reference": reference,
+            "paper": paper,
+            "paper_delta": paper_delta,
         }
         if variant.name in skipped or variant.name not in values:
             row.update(state=skipped.get(variant.name, "not run"), seeds=[], metrics={})
-            row.update(delta=None, verdict=None, learnt=None)
+            row.update(found_rate=None, mask_iou=None, delta=None, verdict=None, learnt=None)
+            row.update(resolution=None, paper_direction_agrees=None)
             rows.append(row)
             continue
         mine = values[variant.name]
+        runs = records[variant.name]
         row["state"] = "run"
-        row["seeds"] = [r.seed for r in records[variant.name]]
+        row["seeds"] = [r.seed for r in runs]
         row["metrics"] = {
             m: {"values": mine[m], "mean": statistics.fmean(mine[m]), "spread": spread_of(mine[m])}
             for m in study.metrics
         }
+        row["found_rate"] = _summary([getattr(r, "found_rate", None) for r in runs])
+        row["mask_iou"] = _summary([getattr(r, "mask_iou", None) for r in runs])
         row["learn_metric"] = statistics.fmean(learn_values[variant.name])
         row["baseline"] = (
             statistics.fmean(baselines[variant.name]) if baselines[variant.name] else None
         )
         row["learnt"] = learnt[variant.name]
-        reference = study.reference_of(variant)
-        delta, verdict = None, None
+        delta, verdict, spread = None, None, None
         if not any_learnt:
             verdict = "not ranked"
         elif learnt[variant.name] is False:
@@ -927,8 +1132,16 @@ def build_table(
             verdict = "not ranked (reference did not learn or was not run)"
         else:
             delta, verdict = compare_to_reference(mine[primary], values[reference][primary])
-        row["delta"], row["verdict"] = delta, verdict
+            spread = resolution(mine[primary], values[reference][primary])
+        row["delta"], row["verdict"], row["resolution"] = delta, verdict, spread
+        row["paper_direction_agrees"] = (
+            _sign(delta) == _sign(paper_delta)
+            if verdict in ("better", "worse") and delta is not None and paper_delta is not None
+            else None
+        )
         rows.append(row)
+    title = METRIC_TITLES[primary]
+    paper_title = METRIC_TITLES[paper_first]
     if not values:
         note = "nothing was run"
     elif not any_learnt:
@@ -942,17 +1155,27 @@ def build_table(
         note = ""
     return {
         "format": "prgcn-study-table",
-        "version": 1,
+        "version": 2,
         "study": study.name,
         "title": study.title,
         "paper_table": study.paper_table,
-        "paper_label": PAPER_LABEL,
+        "paper_dataset": study.paper_dataset,
+        "paper_label": study.paper_label,
         "metrics": list(study.metrics),
-        "metric_titles": {m: METRIC_TITLES[m] for m in study.metrics},
         "primary_metric": primary,
+        "paper_metrics": list(study.paper_metrics),
+        "metric_titles": {m: METRIC_TITLES[m] for m in (*study.metrics, *study.paper_metrics)},
         "units": "percent, the mean over the objects of the evaluation split",
         "spread": "sample standard deviation over seeds (ddof 1)",
-        "tie_rule": "|difference of means| <= spread of the variant + spread of its reference",
+        "verdict_rule": (
+            "better / worse when |difference of means| > 2 se, se = sqrt(s_a²/n_a + s_b²/n_b) "
+            "(s: sample std over seeds, n: seeds of the variant a and its reference b); tie "
+            "otherwise; no verdict with one seed on either side"
+        ),
+        "resolution_rule": (
+            "resolvable: 2 se with these seeds; seeds needed per row (both rows alike) for a "
+            "difference δ: n >= 4 (s_a² + s_b²) / δ², rounded up"
+        ),
         "learn_metric": LEARN_METRIC,
         "learn_rule": (
             f"{METRIC_TITLES[LEARN_METRIC]} < 0.1 d beats the trivial baseline's by more than "
@@ -964,8 +1187,112 @@ def build_table(
         "machine": machine,
         "learnt": any_learnt,
         "note": note,
+        "resolution_notes": _resolution_notes(rows, title, paper_title),
+        "direction_notes": _direction_notes(rows, labels, title, paper_title),
+        "summary": note if note else _summary_sentence(rows, labels, title),
         "rows": rows,
     }
+
+
+def _seeds_text(counts: Sequence[int]) -> str:
+    a, b = counts
+    return f"{a} seeds" if a == b else f"{a} and {b} seeds"
+
+
+def _resolution_notes(rows: Sequence[Mapping[str, Any]], title: str, paper_title: str) -> list:
+    """``"a vs b: resolves ≥ 3.1 points with 3 seeds (...); 1 point needs 29 seeds, ..."``."""
+    notes = []
+    for row in rows:
+        spread = row.get("resolution")
+        if spread is None:
+            continue
+        text = (
+            f"{row['variant']} vs {row['reference']}: resolves ≥ {spread['resolvable']:.1f} "
+            f"points {title} with {_seeds_text(spread['seeds'])}"
+        )
+        paper_delta = row.get("paper_delta")
+        if paper_delta is not None:
+            enough = abs(paper_delta) > spread["resolvable"]
+            text += (
+                f", {'enough' if enough else 'not enough'} for a difference of the paper's "
+                f"size ({paper_delta:+.1f} {paper_title})"
+            )
+        needed = [
+            f"{points} point needs {n} seeds per row"
+            if points == "1"
+            else f"{points} points need {n}"
+            for points, n in spread["seeds_needed"].items()
+        ]
+        notes.append(text + "; " + ", ".join(needed))
+    return notes
+
+
+def _direction_notes(
+    rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str], title: str, paper_title: str
+) -> list:
+    """One line per row whose better / worse verdict goes against the paper's direction, or one
+    line saying that every such row agrees with it."""
+    judged = [row for row in rows if row.get("paper_direction_agrees") is not None]
+    notes = []
+    for row in judged:
+        if row["paper_direction_agrees"]:
+            continue
+        reference = labels.get(row["reference"], row["reference"])
+        paper = _DIRECTION[_sign(row["paper_delta"])]
+        notes.append(
+            f"Direction differs from the paper: {row['label']} is {row['verdict']} than "
+            f"{reference} here ({row['delta']:+.1f} {title}), {paper} in the paper "
+            f"({row['paper_delta']:+.1f} {paper_title})."
+        )
+    if judged and not notes:
+        notes.append("Every better / worse verdict has the paper's direction.")
+    return notes
+
+
+def _and(items: Sequence[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _summary_sentence(
+    rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str], title: str
+) -> str:
+    """One sentence from the verdicts: who beats or trails its reference by how much, who ties,
+    who has no verdict, did not learn or was not run."""
+    parts = []
+    ties: dict[str, list[str]] = {}  # reference label: the labels that tie with it
+    single, untrained, unranked, absent = [], [], [], []
+    for row in rows:
+        verdict, label = row.get("verdict"), row["label"]
+        reference = labels.get(row["reference"], row["reference"])
+        if row["state"] != "run":
+            absent.append(label)
+        elif verdict == "better":
+            parts.append(f"{label} beats {reference} by {row['delta']:.1f} points {title}")
+        elif verdict == "worse":
+            parts.append(f"{label} trails {reference} by {-row['delta']:.1f} points {title}")
+        elif verdict == "tie":
+            ties.setdefault(reference, []).append(label)
+        elif verdict == "no verdict (1 seed)":
+            single.append(label)
+        elif verdict == "did not learn":
+            untrained.append(label)
+        elif verdict and verdict.startswith("not ranked"):
+            unranked.append(label)
+    for reference, labels_tied in ties.items():
+        verb = "ties" if len(labels_tied) == 1 else "tie"
+        parts.append(f"{_and(labels_tied)} {verb} with {reference}")
+    if single:
+        parts.append(f"{_and(single)}: no verdict with one seed")
+    if untrained:
+        parts.append(f"{_and(untrained)} did not learn")
+    if unranked:
+        parts.append(f"{_and(unranked)} not ranked (reference did not learn or was not run)")
+    if absent:
+        parts.append(f"{_and(absent)} not run")
+    if not parts:
+        return "Only reference rows: nothing to compare."
+    text = "; ".join(parts)
+    return text[0].upper() + text[1:] + "."
 
 
 def _cell(metric: Mapping[str, Any]) -> str:
@@ -979,38 +1306,62 @@ def _paper_cell(value: float | None) -> str:
     return f"{value:.1f}"
 
 
+def _finding_cell(row: Mapping[str, Any]) -> str:
+    found, iou = row.get("found_rate"), row.get("mask_iou")
+    if found is None and iou is None:
+        return "—"
+    return " / ".join("—" if part is None else _cell(part) for part in (found, iou))
+
+
 def format_table_markdown(table: Mapping[str, Any]) -> str:
-    """``table.md``: the paper's table shape, our mean ± spread beside the paper's numbers."""
+    """``table.md``: the paper's table shape, ours (mean ± spread) beside the paper's numbers;
+    under it what each comparison's seeds resolve, where the direction differs from the
+    paper's, and a one-sentence summary."""
     titles = table["metric_titles"]
     metrics = table["metrics"]
+    paper_metrics = table["paper_metrics"]
     primary = table["primary_metric"]
     budget = table["budget_s"]
+    finding = any(
+        row.get("found_rate") is not None or row.get("mask_iou") is not None
+        for row in table["rows"]
+    )
     lines = [
-        f"# prgcn study {table['study']}: {table['title']} ({table['paper_table']})",
+        f"# prgcn study {table['study']}: {table['title']} — the paper's {table['paper_table']}",
         "",
         f"- dataset: {table['dataset']}",
         f"- seeds: {', '.join(map(str, table['seeds']))}; training budget per run: "
         + (format_seconds(budget) if budget is not None else "none (train.epochs)"),
         f"- machine: {table['machine']}",
         f"- cells: mean over seeds ± {table['spread']}; {table['units']}",
-        f"- verdict on {titles[primary]} against the reference row: tie when "
-        f"{table['tie_rule']}",
+        f"- verdict on {titles[primary]} against the reference row: {table['verdict_rule']}",
         f"- learnt: {table['learn_rule']}",
-        f"- {table['paper_label']}: the paper's numbers, not comparable in level, only in "
-        "direction",
+    ]
+    if finding:
+        lines.append(
+            "- found / mask IoU: percent of the instances whose object was found / mean IoU "
+            "of the segmentation (scene models, segmenter masks)"
+        )
+    lines += [
+        f"- {table['paper_label']}: the paper's numbers on its own metrics, not comparable in "
+        "level, only in direction",
         "",
     ]
     head = ["variant", "model.type"]
     head += [f"ours {titles[m]}" for m in metrics]
     head += [f"Δ {titles[primary]} vs reference", "verdict", "ours / baseline ADD(-S)"]
-    head += [f"paper {titles[m]}" for m in metrics]
+    head += ["found / mask IoU"] if finding else []
+    head += [f"paper {titles[m]}" for m in paper_metrics]
     lines.append("| " + " | ".join(head) + " |")
-    aligns = ["---", "---", *["--:"] * len(metrics), "--:", "---", "--:", *["--:"] * len(metrics)]
+    aligns = ["---", "---", *["--:"] * len(metrics), "--:", "---", "--:"]
+    aligns += ["--:"] if finding else []
+    aligns += ["--:"] * len(paper_metrics)
     lines.append("|" + "|".join(aligns) + "|")
     for row in table["rows"]:
         model = row["model_type"] + (f" (model of {row['reuses']})" if row["reuses"] else "")
         if row["state"] != "run":
-            cells = [row["label"], model] + [row["state"]] + [""] * (len(metrics) + 2)
+            cells = [row["label"], model, row["state"]]
+            cells += [""] * (len(metrics) + 2 + (1 if finding else 0))
         else:
             delta = "" if row["delta"] is None else f"{row['delta']:+.1f}"
             verdict = row["verdict"]
@@ -1024,10 +1375,15 @@ def format_table_markdown(table: Mapping[str, Any]) -> str:
             cells = [row["label"], model]
             cells += [_cell(row["metrics"][m]) for m in metrics]
             cells += [delta, verdict, baseline]
-        cells += [_paper_cell(row["paper"].get(m)) for m in metrics]
+            cells += [_finding_cell(row)] if finding else []
+        cells += [_paper_cell(row["paper"].get(m)) for m in paper_metrics]
         lines.append("| " + " | ".join(cells) + " |")
-    if table["note"]:
-        lines += ["", f"**{table['note']}.**"]
+    if table["resolution_notes"]:
+        lines += ["", f"What the seeds resolve ({table['resolution_rule']}):", ""]
+        lines += [f"- {note}" for note in table["resolution_notes"]]
+    if table["direction_notes"]:
+        lines += [""] + list(table["direction_notes"])
+    lines += ["", f"**{table['summary']}.**" if table["note"] else table["summary"]]
     return "\n".join(lines) + "\n"
 
 
@@ -1040,15 +1396,19 @@ def describe_studies(study: Study | None = None) -> str:
         ]
         return "\n".join(rows)
     lines = [f"{study.name}: {study.title} ({study.paper_table}); {study.description}", ""]
-    titles = [METRIC_TITLES[m] for m in study.metrics]
+    titles = [METRIC_TITLES[m] for m in study.paper_metrics]
     lines.append(f"{'variant':<26} {'model.type':<22} " + "  ".join(f"paper {t}" for t in titles))
     for variant in study.variants:
         source = study.variant(variant.reuse) if variant.reuse else variant
         model = source.model.get("type", "prgcn") + (" (reused)" if variant.reuse else "")
         paper = "  ".join(
             f"{_paper_cell(variant.paper.get(m)):>{len(t) + 6}}"
-            for m, t in zip(study.metrics, titles, strict=True)
+            for m, t in zip(study.paper_metrics, titles, strict=True)
         )
         lines.append(f"{variant.name:<26} {model:<22} {paper}")
-    lines += ["", f"reference: {study.reference}; {PAPER_LABEL}"]
+    lines += [
+        "",
+        f"reference: {study.reference}; ranked on ours {METRIC_TITLES[study.primary_metric]}; "
+        f"{study.paper_label}",
+    ]
     return "\n".join(lines)

@@ -99,7 +99,7 @@ class PRGCNConfig:
     rgb_channels: int = 32  # C_rgb per-pixel texture embedding (DenseFusion, paper)
     k: int = 30  # kNN graph neighbours (paper)
     num_refined_samples: int = 100  # FPS samples of the refined cloud inside MMF-GCN (paper)
-    use_prn: bool = True  # the refinement branch (Table 4 ablation)
+    use_prn: bool = True  # the refinement branch (Table 5 ablation)
     use_mmfgcn: bool = True  # False: plain DGCNN on concatenated features (Table 5 baseline)
     fusion: str = "both"  # how refined features reach the raw points (see MMFGCN)
     fused_channels: tuple[int, ...] = (512, 512)  # T's widths; the last is d

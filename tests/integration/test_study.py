@@ -77,6 +77,11 @@ def _run(name, folder, dataset, **options):
     return result, "\n".join(lines)
 
 
+def _one(value):
+    """The table's summary of one seed's value."""
+    return {"values": [value], "mean": value, "spread": None}
+
+
 def _shape(table):
     """The table without its numbers: keys, rows, states, seeds."""
     rows = [
@@ -130,6 +135,15 @@ def test_study_runs_end_to_end(name, dataset, tmp_path):
             assert 0.0 <= row["metrics"][metric]["mean"] <= 100.0
         assert row["verdict"] in ("not ranked", "did not learn", "reference") or row["delta"]
         assert f"  {row['variant']}" in log
+        record = json.loads((run_dir / "study-result.json").read_text())
+        assert row["found_rate"] == (
+            None if record["found_rate"] is None else _one(record["found_rate"])
+        )
+        # scene models and segmenter masks find objects (or not); ground-truth crops do not
+        finds = row["model_type"].startswith("pvn3d") or "masks" in row["eval"]
+        assert (record["found_rate"] is not None) == finds, row["variant"]
+        if finds:
+            assert 0.0 <= record["found_rate"] <= 100.0
     if name == "segmentation":  # the same PR-GCN, evaluated on the segmenter's masks
         masks = {row["variant"]: row for row in ran}["prgcn-pvn3d-masks"]
         segmenter = tmp_path / "study" / "pvn3d-segmenter" / "seed-0"
@@ -140,7 +154,8 @@ def test_study_runs_end_to_end(name, dataset, tmp_path):
         assert f"segmenter:{segmenter}" in (run_dir / "config.yaml").read_text()
     markdown = (tmp_path / "study" / "table.md").read_text()
     assert markdown.startswith(f"# prgcn study {name}: ")
-    assert "paper (YCB-Video / LM-O, different data and budget)" in markdown
+    assert study.paper_label in markdown and study.paper_table in markdown
+    assert ("found / mask IoU" in markdown) == (name != "ablation")
     # two steps learn nothing: the table says so instead of ranking
     assert table["learnt"] is False and "not ranked" in markdown
 
