@@ -30,7 +30,7 @@ released PSPNet keeps from segmentation); the loss's symmetric matching uses
 :func:`prgcn_modules.ops.knn_points` instead of the CUDA ``lib.knn`` extension; batches of any
 size.
 
-Adapters (the paper's Table 4 generalization study): :func:`attach` wraps a host without
+Adapters (the paper's Table 6 generalization study): :func:`attach` wraps a host without
 editing it:
 
 - ``mmfgcn=``: :class:`~prgcn_modules.nn.mmfgcn.MMFGCN` replaces ``host.feat``: it receives the
@@ -55,7 +55,9 @@ collated batch in, PRGCN-like outputs and losses out (see
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -92,7 +94,11 @@ from prgcn_modules.nn.prgcn import (
     _loss_dtype,
 )
 from prgcn_modules.nn.prn import PRN, PointDiscriminator, PRNOutput
-from prgcn_modules.nn.texture import TextureEncoder, features_per_crop_size
+from prgcn_modules.nn.texture import (
+    TextureEncoder,
+    features_per_crop_size,
+    resized_crop_features,
+)
 from prgcn_modules.ops import quaternion_to_matrix
 
 __all__ = [
@@ -120,7 +126,7 @@ __all__ = [
 ]
 
 VARIANTS = ("densefusion", "densefusion+prn", "densefusion+mmfgcn", "densefusion+both")
-"""The ``model.type`` values of :class:`DenseFusionPoseModel` (Table 4's four rows)."""
+"""The ``model.type`` values of :class:`DenseFusionPoseModel` (Table 6's four rows)."""
 
 _HEAD_OUT = {"r": 4, "t": 3, "c": 1}  # quaternion, translation, confidence per class
 
@@ -163,9 +169,14 @@ def gather_embedding(
     img: torch.Tensor,
     choose: torch.Tensor,
     crop_sizes: torch.Tensor | None = None,
+    *,
+    texture_size: int | None = None,
 ) -> torch.Tensor:
     """``(B, C, N)`` colour embedding of ``cnn`` at the pixels ``choose`` (DenseFusion's
     ``torch.gather(cnn(img).view(B, C, -1), 2, choose)``).
+
+    With ``texture_size`` S, every crop is resized to S × S and ``cnn`` runs once on the batch
+    (:func:`~prgcn_modules.nn.texture.resized_crop_features`, as PR-GCN's ``texture_size``).
 
     A ``cnn`` with ``forward_at(img, choose) → (B, N, C)`` (our
     :class:`~prgcn_modules.nn.texture.TextureEncoder`) is sampled at the chosen pixels only; any
@@ -179,6 +190,10 @@ def gather_embedding(
         - crop_sizes: ``(B, 2)`` int64 or None
         - output: ``(B, C, N)``
     """
+    if texture_size is not None:
+        features = resized_crop_features(cnn, img, choose, crop_sizes, texture_size)
+        return features.transpose(1, 2).contiguous()
+
     def encode(crop: torch.Tensor, crop_choose: torch.Tensor) -> torch.Tensor:
         return _embed(cnn, crop, crop_choose).transpose(1, 2)  # (b, N, C)
 
@@ -322,6 +337,8 @@ class DenseFusionNet(nn.Module):
         texture_encoder: the ``cnn``: any module mapping ``(B, 3, H, W)`` in [0, 1] to
             ``(B, 32, H, W)`` (``forward_at`` used when present); default
             :meth:`TextureEncoder.densefusion` (DenseFusion's PSPNet-ResNet18 head).
+        texture_size: resize every crop to S × S for the ``cnn`` (one call per batch, a
+            multiple of 8); None (DenseFusion): each crop as it is.
 
     Attribute contract (what :func:`attach` reads): ``cnn``, ``feat`` (``conv1``, ``conv2``,
     ``e_conv1``, ``e_conv2``, ``conv5``, ``conv6``, ``ap1``), ``conv1_r`` … ``conv4_c``,
@@ -336,9 +353,21 @@ class DenseFusionNet(nn.Module):
     """
 
     def __init__(
-        self, num_points: int, num_objects: int, *, texture_encoder: nn.Module | None = None
+        self,
+        num_points: int,
+        num_objects: int,
+        *,
+        texture_encoder: nn.Module | None = None,
+        texture_size: int | None = None,
     ) -> None:
         super().__init__()
+        if texture_size is not None and (
+            check_positive_int(texture_size, "texture_size") % 8 != 0
+        ):
+            raise InputError(
+                f"texture_size must be a multiple of 8 (the encoder's stride); got {texture_size}"
+            )
+        self.texture_size = None if texture_size is None else int(texture_size)
         self.num_points = check_positive_int(num_points, "num_points")
         self.num_obj = check_positive_int(num_objects, "num_objects")
         self.cnn = texture_encoder if texture_encoder is not None else TextureEncoder.densefusion()
@@ -370,7 +399,9 @@ class DenseFusionNet(nn.Module):
         img, points, choose, obj, crop_sizes = _check_host_inputs(
             self, img, points, choose, obj, crop_sizes
         )
-        emb = gather_embedding(self.cnn, img, choose, crop_sizes).to(points.dtype)  # (B, C, N)
+        emb = gather_embedding(
+            self.cnn, img, choose, crop_sizes, texture_size=self.texture_size
+        ).to(points.dtype)  # (B, C, N)
         features = self.feat(points.transpose(1, 2).contiguous(), emb)  # (B, 1408, N)
         pred_r, pred_t, pred_c = _run_heads(self, features, obj)
         return DenseFusionOutput(pred_r, pred_t, pred_c, emb.detach())
@@ -1000,7 +1031,9 @@ class AdaptedDenseFusion(nn.Module):
         img, points, choose, obj, crop_sizes = _check_host_inputs(
             self.host, img, points, choose, obj, crop_sizes
         )
-        emb = gather_embedding(self.host.cnn, img, choose, crop_sizes).to(points.dtype)
+        size = getattr(self.host, "texture_size", None)  # a user's host may lack it
+        emb = gather_embedding(self.host.cnn, img, choose, crop_sizes, texture_size=size)
+        emb = emb.to(points.dtype)
         refined = self.prn(points) if self.prn is not None else None
         features = self.features(points, emb, refined)
         pred_r, pred_t, pred_c = _run_heads(self.host, features, obj)
@@ -1085,6 +1118,7 @@ class DenseFusionPoseConfig:
     texture_psp_channels: int = 1024
     texture_up_channels: tuple[int, ...] = (256, 64, 64)
     texture_precision: str = "fp32"  # "bf16": autocast the texture encoder's convolutions
+    texture_size: int | None = None  # resize every crop to S x S for the encoder; None: as is
     num_refined: int = 512  # M refined points (paper: 512 Linemod / LM-O)
     prn_latent_channels: int = 1024  # PRN's latent code v (PCN's global feature width)
     prn_fc_channels: int = 1024  # PRN's decoder FC width (PCN)
@@ -1098,19 +1132,25 @@ class DenseFusionPoseConfig:
     mu: float = 1.0  # μ weight of L_prn in the total (paper)
     w: float = 0.015  # confidence regulariser (DenseFusion)
     pose_form: str = "densefusion"  # symmetric matching direction of the pose loss
+    refine_margin: float = 0.013  # m: the refiner starts (estimator frozen) below this distance
+    decay_margin: float = 0.016  # m: lr and w decay by decay_rate (once) below this distance
+    decay_rate: float = 0.3  # DenseFusion's lr_rate and w_rate
+    distance_momentum: float = 0.9  # EMA factor of the training batches' mean best distance
 
 
 class DenseFusionPoseOutput(NamedTuple):
     """Output of :meth:`DenseFusionPoseModel.forward` (PRGCN-like; the engine reads these).
 
-    - rotation ``(B, 3, 3)``, translation ``(B, 3)``: the final pose (after refinement when the
-      model has a refiner, else the most confident hypothesis)
+    - rotation ``(B, 3, 3)``, translation ``(B, 3)``: the final pose (after refinement once the
+      model's refiner has started, see :class:`DenseFusionPoseModel`; else the most confident
+      hypothesis, the same tensors as ``estimate_rotation`` / ``estimate_translation``)
     - point_quaternions ``(B, N, 4)`` unit, point_translations ``(B, N, 3)`` absolute,
       confidence ``(B, N)``: PoseNet's per-point hypotheses
     - refined: :class:`~prgcn_modules.nn.prn.PRNOutput` or None (no PRN)
     - estimate_rotation ``(B, 3, 3)``, estimate_translation ``(B, 3)``: the most confident
       hypothesis before refinement
-    - refinement: :class:`RefinerOutput` or None (``refine_iterations=0``)
+    - refinement: :class:`RefinerOutput`, or None when the refiner was not applied
+      (``refine_iterations=0``, or its start condition not met yet)
     """
 
     rotation: torch.Tensor
@@ -1129,8 +1169,9 @@ class DenseFusionPoseLoss(NamedTuple):
 
     - total: what the generator's optimiser minimises
     - pose: ``estimator + refine``, everything but PRN's term (the engine's pose steps)
-    - estimator: PoseNet's loss ``mean_i (e_i c_i − w log c_i)``
-    - refine: the refiner's mean distance over iterations (0 without a refiner)
+    - estimator: PoseNet's loss ``mean_i (e_i c_i − w log c_i)`` (``w · decay_rate`` once
+      decayed); without a gradient once the refiner has started (the estimator is frozen)
+    - refine: the refiner's mean distance over iterations (0 while the refiner is not applied)
     - prn, chamfer, adversarial: L_prn and its parts (0 without PRN)
     - distance: mean e of the most confident hypothesis (metres, detached)
     """
@@ -1147,22 +1188,62 @@ class DenseFusionPoseLoss(NamedTuple):
 
 _LOSS_KEYS = ("model_points", "target", "symmetric")
 
+#: The refiner schedule's state (buffers of :class:`DenseFusionPoseModel`) and its value before
+#: any training step: what a state dict saved without them loads as.
+_SCHEDULE_STATE = {
+    "distance_ema": lambda: torch.zeros(()),
+    "distance_steps": lambda: torch.zeros((), dtype=torch.int64),
+    "refining": lambda: torch.zeros((), dtype=torch.bool),
+    "decayed": lambda: torch.zeros((), dtype=torch.bool),
+}
+
+
+def _global_mean(value: torch.Tensor) -> torch.Tensor:
+    """``value`` averaged over the processes of an initialised process group (else itself), so
+    every rank takes the same schedule decision."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
+        value = value.clone()
+        dist.all_reduce(value)
+        value = value / dist.get_world_size()
+    return value
+
 
 class DenseFusionPoseModel(nn.Module):
     """DenseFusion (+PRN / +MMF-GCN / +both) with the engine's model contract.
 
-    ``variant`` picks the Table 4 row: ``"densefusion"`` (the host alone),
+    ``variant`` picks the Table 6 row: ``"densefusion"`` (the host alone),
     ``"densefusion+prn"``, ``"densefusion+mmfgcn"``, ``"densefusion+both"`` (the host wrapped
     by :func:`attach`). Every variant has DenseFusion's iterative refiner
-    (``refine_iterations``, 2 by default), trained jointly on the detached estimate (DenseFusion
-    trains it after the estimator has converged; here one optimiser trains both from the start,
-    the refiner never back-propagating into the estimator).
+    (``refine_iterations``, 2 by default), started as DenseFusion's ``tools/train.py`` starts it.
+
+    Refiner schedule (the state is in buffers, so checkpoints and resumes keep it):
+
+    - every :meth:`loss` in training mode updates ``distance_ema``, an exponential moving
+      average (factor ``distance_momentum``; the first batch sets it) of the batch's mean
+      best-hypothesis distance (``DenseFusionPoseLoss.distance``; DenseFusion uses the test
+      set's mean, which training does not have). Averaged over the processes of a process group.
+    - once it is below ``refine_margin`` (0.013 m), ``refining`` is set, for the next step on
+      (it never goes back): from then on the refiner runs on the detached estimate and gives
+      the final pose, and the estimator is frozen: it runs without gradient and, in training
+      mode, in eval mode (DenseFusion's ``estimator.eval()``: BatchNorm statistics kept, dropout
+      off). Before, the refiner is not applied at all: the final pose is the estimator's most
+      confident hypothesis, ``refinement`` is None, the refine loss 0 and the refiner gets no
+      gradient. A model without a refiner never sets ``refining``.
+    - once it is below ``decay_margin`` (0.016 m), ``decayed`` is set (once): the loss's
+      confidence weight becomes ``w · decay_rate`` and :attr:`lr_factor` ``decay_rate``, which
+      the :class:`~prgcn_modules.engine.train.Trainer` multiplies into the learning rate
+      (DenseFusion's ``lr_rate``, ``w_rate`` = 0.3).
+
+    A state dict saved without these buffers loads as "not started" (:meth:`upgrade_state_dict`).
 
     Args (defaults in :class:`DenseFusionPoseConfig`, one line each):
         num_objects, num_points, variant, refine_iterations, texture_pyramid_channels,
         texture_psp_channels, texture_up_channels, texture_precision, num_refined, k,
         num_refined_samples, prn_latent_channels, prn_fc_channels, prn_code_channels,
-        fused_channels, code_channels, lam, beta, mu, w, pose_form.
+        fused_channels, code_channels, lam, beta, mu, w, pose_form, refine_margin,
+        decay_margin, decay_rate, distance_momentum.
         texture_encoder: optional replacement of the PSPNet-ResNet18 ``cnn`` (any module
             ``(B, 3, H, W)`` in [0, 1] → ``(B, 32, H, W)``); not part of the config.
 
@@ -1204,6 +1285,24 @@ class DenseFusionPoseModel(nn.Module):
                 raise InputError(
                     f"{name} must be a non-negative loss weight; got {getattr(config, name)}"
                 )
+        for name in ("refine_margin", "decay_margin"):
+            value = getattr(config, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
+                raise InputError(f"{name} must be a positive distance in metres; got {value!r}")
+        rate = config.decay_rate
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= 1:
+            raise InputError(f"decay_rate must be a factor in (0, 1]; got {rate!r}")
+        momentum = config.distance_momentum
+        if (
+            isinstance(momentum, bool)
+            or not isinstance(momentum, (int, float))
+            or not 0 <= momentum < 1
+        ):
+            raise InputError(f"distance_momentum must be in [0, 1); got {momentum!r}")
         self.config = config
         if texture_encoder is None:
             texture_encoder = TextureEncoder(
@@ -1213,7 +1312,12 @@ class DenseFusionPoseModel(nn.Module):
                 up_channels=config.texture_up_channels,
                 precision=config.texture_precision,
             )
-        host = DenseFusionNet(num_points, num_objects, texture_encoder=texture_encoder)
+        host = DenseFusionNet(
+            num_points,
+            num_objects,
+            texture_encoder=texture_encoder,
+            texture_size=config.texture_size,
+        )
         use_prn = config.variant in ("densefusion+prn", "densefusion+both")
         use_mmfgcn = config.variant in ("densefusion+mmfgcn", "densefusion+both")
         if use_prn and config.num_refined < config.num_refined_samples and use_mmfgcn:
@@ -1259,6 +1363,8 @@ class DenseFusionPoseModel(nn.Module):
             if config.refine_iterations > 0
             else None
         )
+        for name, default in _SCHEDULE_STATE.items():
+            self.register_buffer(name, default())
 
     @classmethod
     def from_config(cls, config: DenseFusionPoseConfig, **overrides: Any) -> DenseFusionPoseModel:
@@ -1297,6 +1403,79 @@ class DenseFusionPoseModel(nn.Module):
             f"refine_iterations={c.refine_iterations}"
         )
 
+    # ------------------------------------------------------------------ refiner schedule
+    @property
+    def refiner_started(self) -> bool:
+        """Whether the refiner is applied (it exists and its start condition was met)."""
+        return self.refiner is not None and bool(self.refining)
+
+    @property
+    def lr_factor(self) -> float:
+        """The learning-rate multiplier of the schedule: 1.0, ``decay_rate`` once decayed (the
+        :class:`~prgcn_modules.engine.train.Trainer` reads it before every step)."""
+        return float(self.config.decay_rate) if bool(self.decayed) else 1.0
+
+    @property
+    def confidence_weight(self) -> float:
+        """The ``w`` the next :meth:`loss` uses: ``w``, ``w · decay_rate`` once decayed."""
+        c = self.config
+        return float(c.w) * float(c.decay_rate) if bool(self.decayed) else float(c.w)
+
+    def estimator_modules(self) -> list[nn.Module]:
+        """The modules of the pose estimator (frozen once the refiner has started): the host
+        and the adapter's modules, not PRN's discriminator."""
+        if isinstance(self.net, AdaptedDenseFusion):
+            return [self.net.host, *self.net.adapter_modules()]
+        return [self.net]
+
+    def _freeze_estimator(self) -> None:
+        for module in self.estimator_modules():
+            module.eval()
+
+    def train(self, mode: bool = True) -> DenseFusionPoseModel:
+        """``nn.Module.train``; once the refiner has started the estimator stays in eval mode."""
+        super().train(mode)
+        if mode and self.refiner_started:
+            self._freeze_estimator()
+        return self
+
+    @torch.no_grad()
+    def _observe_distance(self, distance: torch.Tensor) -> None:
+        """One training batch's mean best distance into the EMA and the schedule's flags."""
+        c = self.config
+        value = _global_mean(distance.detach().to(self.distance_ema))
+        if not bool(torch.isfinite(value)):
+            return  # a diverged step (the Trainer skips it) does not move the schedule
+        if int(self.distance_steps) == 0:
+            self.distance_ema.copy_(value)
+        else:
+            m = float(c.distance_momentum)
+            self.distance_ema.copy_(m * self.distance_ema + (1.0 - m) * value)
+        self.distance_steps.add_(1)
+        ema = float(self.distance_ema)
+        if ema < c.decay_margin:
+            self.decayed.fill_(True)
+        if self.refiner is not None and ema < c.refine_margin:
+            self.refining.fill_(True)
+            if self.training:
+                self._freeze_estimator()
+
+    @staticmethod
+    def upgrade_state_dict(state_dict: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+        """``state_dict`` with the refiner schedule's buffers added where it lacks them (a
+        checkpoint saved before they existed): not started (``refining`` and ``decayed``
+        False, no distance seen)."""
+        out = dict(state_dict)
+        for name, default in _SCHEDULE_STATE.items():
+            out.setdefault(prefix + name, default())
+        return out
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        for name, default in _SCHEDULE_STATE.items():
+            if prefix + name not in state_dict:
+                state_dict[prefix + name] = default()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def forward(
         self,
         rgb_crop: torch.Tensor,
@@ -1312,16 +1491,21 @@ class DenseFusionPoseModel(nn.Module):
             raise ShapeError(f"choose must have shape (B, N); got {format_shape(choose.shape)}")
         if obj_index.ndim != 1:
             raise ShapeError(f"obj_index must have shape (B,); got {format_shape(obj_index.shape)}")
-        out = self.net(
-            rgb_crop, points, choose[:, None, :], obj_index[:, None], crop_sizes=crop_sizes
-        )
-        quaternions = F.normalize(out.pred_r, dim=-1)  # (B, N, 4)
-        translations = points + out.pred_t  # (B, N, 3), anchored at the raw points
-        confidence = out.pred_c[..., 0]  # (B, N)
-        best = select_best(quaternions, translations, confidence)
+        refining = self.refiner_started
+        if refining and self.training:
+            self._freeze_estimator()
+        with torch.no_grad() if refining else contextlib.nullcontext():  # frozen estimator
+            out = self.net(
+                rgb_crop, points, choose[:, None, :], obj_index[:, None], crop_sizes=crop_sizes
+            )
+            quaternions = F.normalize(out.pred_r, dim=-1)  # (B, N, 4)
+            translations = points + out.pred_t  # (B, N, 3), anchored at the raw points
+            confidence = out.pred_c[..., 0]  # (B, N)
+            best = select_best(quaternions, translations, confidence)
         rotation, translation = best.rotation, best.translation
         refinement = None
-        if self.refiner is not None:
+        if refining:
+            assert self.refiner is not None
             rows = torch.arange(points.shape[0], device=points.device)
             refinement = self.refiner(
                 points, out.emb, obj_index, quaternions[rows, best.index], translation
@@ -1345,7 +1529,10 @@ class DenseFusionPoseModel(nn.Module):
 
         Reads ``model_points``, ``target``, ``symmetric`` and, with PRN, ``gt_points`` from the
         collated batch. Outputs of a bf16 autocast forward are cast to float32 (float64 stays)
-        and the losses run with autocast off.
+        and the losses run with autocast off. The refine term is 0 when ``output.refinement``
+        is None (the refiner not applied in that forward); the confidence weight is
+        :attr:`confidence_weight`. In training mode the batch's distance then updates the
+        refiner schedule (class docstring), for the next step.
         """
         needed = (*_LOSS_KEYS, "gt_points") if self.prn is not None else _LOSS_KEYS
         _check_batch(batch, needed, "loss")
@@ -1364,14 +1551,12 @@ class DenseFusionPoseModel(nn.Module):
                 model_points,
                 target,
                 batch["symmetric"],
-                w=c.w,
+                w=self.confidence_weight,
                 form=c.pose_form,
             )
             zero = estimator.loss.new_zeros(())
             refine = zero
-            if self.refiner is not None:
-                if refinement is None:
-                    raise InputError("output.refinement is None but this model has a refiner")
+            if refinement is not None:
                 refine = DenseFusionRefiner.loss(
                     refinement, model_points, target, batch["symmetric"], form=c.pose_form
                 ).loss
@@ -1383,6 +1568,9 @@ class DenseFusionPoseModel(nn.Module):
                 prn_total, chamfer, adversarial = prn.loss, prn.chamfer, prn.adversarial
             pose = estimator.loss + refine
             total = pose + c.mu * prn_total
+        distance = estimator.best_distance.mean().detach()
+        if self.training:
+            self._observe_distance(distance)  # the schedule moves for the next step
         return DenseFusionPoseLoss(
             total,
             pose,
@@ -1391,7 +1579,7 @@ class DenseFusionPoseModel(nn.Module):
             prn_total,
             chamfer,
             adversarial,
-            estimator.best_distance.mean(),
+            distance,
         )
 
     def prn_loss(self, prn_output: PRNOutput, batch: Mapping[str, torch.Tensor]) -> PRNLoss:

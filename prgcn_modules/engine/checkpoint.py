@@ -188,7 +188,14 @@ def load_module_state(
         state_dict: its saved state.
         name: what the module is, for the message (``"model"``, ``"discriminator"``).
         source: the checkpoint path, for the message.
+
+    A module with an ``upgrade_state_dict(state_dict)`` method (e.g. the DenseFusion-style
+    model, whose refiner schedule buffers are newer than some checkpoints) gets to fill in
+    what an older state lacks before the keys are compared.
     """
+    upgrade = getattr(module, "upgrade_state_dict", None)
+    if callable(upgrade):
+        state_dict = upgrade(state_dict)
     own = module.state_dict()
     missing = sorted(set(own) - set(state_dict))
     unexpected = sorted(set(state_dict) - set(own))

@@ -357,7 +357,7 @@ def estimate_poses(
         return [], skipped
     batch = collate(samples)
     model.eval()
-    rotation, translation, score, _ = model_predictor(model, device=device, bf16=bf16)(batch)
+    rotation, translation, score, *_ = model_predictor(model, device=device, bf16=bf16)(batch)
     rotation, translation = rotation.double().cpu(), translation.double().cpu()
     results = []
     for row, (index, instance) in enumerate(kept):

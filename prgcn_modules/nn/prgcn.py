@@ -71,13 +71,7 @@ from .dgcnn import DGCNN
 from .heads import CoordinateHead, CoordinateHeadOutput, PoseHead, select_best
 from .mmfgcn import FUSIONS, MMFGCN
 from .prn import PRN, PointDiscriminator, PRNOutput
-from .texture import (
-    TextureEncoder,
-    bilinear_sample_at,
-    crop_size_groups,
-    features_per_crop_size,
-    reindex_choose,
-)
+from .texture import TextureEncoder, features_per_crop_size, resized_crop_features
 
 __all__ = ["PRGCN", "PRGCNConfig", "PRGCNOutput", "PRGCNLoss", "BATCH_KEYS", "HEADS"]
 
@@ -355,44 +349,10 @@ class PRGCN(nn.Module):
         and still no dependence on batch-mates in eval mode (each crop is resized alone).
         """
         if self.config.texture_size is not None:
-            return self._texture_resized(rgb_crop, choose, crop_sizes)
-        return features_per_crop_size(self._texture_at, rgb_crop, choose, crop_sizes)
-
-    def _texture_resized(
-        self, rgb_crop: torch.Tensor, choose: torch.Tensor, crop_sizes: torch.Tensor | None
-    ) -> torch.Tensor:
-        """``texture_size`` path of :meth:`texture_features` ``(B, N, C_rgb)``."""
-        size = int(self.config.texture_size)
-        B, _, H, W = rgb_crop.shape
-
-        def feature_map_of(resized: torch.Tensor) -> torch.Tensor:
-            if hasattr(self.texture, "low_resolution_features"):
-                return self.texture.low_resolution_features(resized)  # (B, C, S/r, S/r)
-            return self.texture(resized)  # (B, C, S, S)
-
-        def resize(crop: torch.Tensor) -> torch.Tensor:
-            return nn.functional.interpolate(
-                crop, size=(size, size), mode="bilinear", align_corners=False, antialias=True
+            return resized_crop_features(
+                self.texture, rgb_crop, choose, crop_sizes, self.config.texture_size
             )
-
-        if crop_sizes is None:  # every crop fills the tensor
-            return bilinear_sample_at(feature_map_of(resize(rgb_crop)), choose, H, W)
-        indices = {
-            key: torch.tensor(members, dtype=torch.int64, device=rgb_crop.device)
-            for key, members in crop_size_groups(crop_sizes).items()
-        }
-        resized = rgb_crop.new_empty(B, 3, size, size)
-        for (h, w), index in indices.items():
-            resized.index_copy_(0, index, resize(rgb_crop[:, :, :h, :w].index_select(0, index)))
-        feature_map = feature_map_of(resized)
-        features = None
-        for (h, w), index in indices.items():
-            group_choose = reindex_choose(choose.index_select(0, index.to(choose.device)), W, w)
-            part = bilinear_sample_at(feature_map.index_select(0, index), group_choose, h, w)
-            if features is None:
-                features = part.new_empty(B, part.shape[1], part.shape[2])
-            features.index_copy_(0, index.to(part.device), part)
-        return features
+        return features_per_crop_size(self._texture_at, rgb_crop, choose, crop_sizes)
 
     def _texture_at(self, rgb_crop: torch.Tensor, choose: torch.Tensor) -> torch.Tensor:
         if hasattr(self.texture, "forward_at"):

@@ -65,6 +65,7 @@ __all__ = [
     "crop_size_groups",
     "features_per_crop_size",
     "reindex_choose",
+    "resized_crop_features",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
 ]
@@ -179,6 +180,62 @@ def features_per_crop_size(
         inverse = torch.empty(B, dtype=torch.int64)
         inverse[torch.tensor(order)] = torch.arange(B)
         features = features.index_select(0, inverse.to(features.device))
+    return features
+
+
+def resized_crop_features(
+    texture: nn.Module,
+    rgb_crop: torch.Tensor,
+    choose: torch.Tensor,
+    crop_sizes: torch.Tensor | None,
+    size: int,
+) -> torch.Tensor:
+    """Per-point texture features ``(B, N, C)`` with every crop resized to ``size × size``.
+
+    Every crop's valid window (``crop_sizes`` ``(B, 2)`` its ``(h, w)``, None: the whole
+    tensor) is resized (bilinear, antialiased) to ``size × size`` and ``texture`` runs **once**
+    on the ``(B, 3, size, size)`` batch (its ``low_resolution_features`` when it has one, else
+    its ``(B, C, size, size)`` output); each point's feature is sampled at its pixel's centre
+    mapped into the resized crop (:func:`bilinear_sample_at` with the crop's own ``h × w``,
+    ``choose`` re-indexed from the padded width as :func:`reindex_choose`). One encoder call
+    instead of one per crop size, a fixed cost per object, and in eval mode no dependence on
+    batch-mates (each crop is resized alone).
+
+    Shapes:
+        - rgb_crop: ``(B, 3, H, W)`` crops padded at the bottom and right
+        - choose: ``(B, N)`` int64 into the flattened ``H × W`` crop
+        - output: ``(B, N, C)``
+    """
+    size = int(size)
+    B, _, H, W = rgb_crop.shape
+
+    def feature_map_of(resized: torch.Tensor) -> torch.Tensor:
+        if hasattr(texture, "low_resolution_features"):
+            return texture.low_resolution_features(resized)  # (B, C, S/r, S/r)
+        return texture(resized)  # (B, C, S, S)
+
+    def resize(crop: torch.Tensor) -> torch.Tensor:
+        return F.interpolate(
+            crop, size=(size, size), mode="bilinear", align_corners=False, antialias=True
+        )
+
+    if crop_sizes is None:  # every crop fills the tensor
+        return bilinear_sample_at(feature_map_of(resize(rgb_crop)), choose, H, W)
+    indices = {
+        key: torch.tensor(members, dtype=torch.int64, device=rgb_crop.device)
+        for key, members in crop_size_groups(crop_sizes).items()
+    }
+    resized = rgb_crop.new_empty(B, 3, size, size)
+    for (h, w), index in indices.items():
+        resized.index_copy_(0, index, resize(rgb_crop[:, :, :h, :w].index_select(0, index)))
+    feature_map = feature_map_of(resized)
+    features = None
+    for (h, w), index in indices.items():
+        group_choose = reindex_choose(choose.index_select(0, index.to(choose.device)), W, w)
+        part = bilinear_sample_at(feature_map.index_select(0, index), group_choose, h, w)
+        if features is None:
+            features = part.new_empty(B, part.shape[1], part.shape[2])
+        features.index_copy_(0, index.to(part.device), part)
     return features
 
 

@@ -54,7 +54,8 @@ def test_every_variant_has_the_shapes_and_takes_a_training_step(variant, size):
     assert output.point_quaternions.shape == (size, NUM_POINTS, 4)
     assert output.point_translations.shape == (size, NUM_POINTS, 3)
     assert output.confidence.shape == (size, NUM_POINTS)
-    assert output.refinement.quaternions.shape == (size, 2, 4)  # 2 refiner iterations
+    assert output.refinement is None  # the refiner has not started: the estimator's pose
+    assert output.rotation is output.estimate_rotation
     has_prn = "prn" in variant or "both" in variant
     assert (output.refined is not None) == has_prn and (model.prn is not None) == has_prn
     assert (model.discriminator is not None) == has_prn
@@ -64,21 +65,36 @@ def test_every_variant_has_the_shapes_and_takes_a_training_step(variant, size):
     assert losses.total.ndim == 0 and torch.isfinite(losses.total)
     torch.testing.assert_close(losses.pose, losses.estimator + losses.refine)
     torch.testing.assert_close(losses.total, losses.pose + losses.prn)
-    assert (float(losses.prn.detach()) > 0) == has_prn and float(losses.refine.detach()) > 0
+    assert (float(losses.prn.detach()) > 0) == has_prn and float(losses.refine.detach()) == 0
     before = {k: v.clone() for k, v in model.state_dict().items()}
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
     losses.total.backward()
     optimiser.step()
     after = model.state_dict()
     changed = {k.split(".")[0] for k, v in after.items() if not torch.equal(v, before[k])}
-    assert {"net", "refiner"} <= changed
+    assert changed == {"net"}  # the refiner waits
+    assert all(p.grad is None for p in model.refiner.parameters())
     if has_prn:
         prn_keys = [k for k in before if ".prn." in f".{k}"]
         assert any(not torch.equal(before[k], model.state_dict()[k]) for k in prn_keys)
+    # once started, the refiner gives the pose and trains; the estimator is frozen
+    model.refining.fill_(True)
+    optimiser.zero_grad(set_to_none=True)
+    output = forward_batch(model, batch)
+    assert output.refinement.quaternions.shape == (size, 2, 4)  # 2 refiner iterations
+    losses = model.loss(output, batch)
+    assert float(losses.refine.detach()) > 0 and not losses.estimator.requires_grad
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    losses.total.backward()
+    optimiser.step()
+    after = model.state_dict()
+    changed = {k.split(".")[0] for k, v in after.items() if not torch.equal(v, before[k])}
+    assert "refiner" in changed and "net" not in changed
 
 
 def test_the_final_pose_is_the_refined_estimate():
     model = build("densefusion").eval()
+    model.refining.fill_(True)  # the refiner's start condition met
     batch = batch_of(range(2))
     with torch.no_grad():
         output = forward_batch(model, batch)
@@ -171,7 +187,7 @@ def test_the_trainer_trains_every_variant(tmp_path, variant):
         ]
     )
     seed_everything(0)
-    model = build(variant)
+    model = build(variant, refine_margin=1.0)  # the refiner starts after the first pose step
     before = {k: v.clone() for k, v in model.state_dict().items()}
     kinds = []
     trainer = Trainer(
@@ -189,6 +205,7 @@ def test_the_trainer_trains_every_variant(tmp_path, variant):
     if has_prn:
         assert "discriminator" in summary.last_losses
     after = model.state_dict()
+    assert bool(after["refining"])
     for part in ("net.", "refiner."):
         assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith(part))
     records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]

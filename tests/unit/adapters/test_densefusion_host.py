@@ -209,3 +209,37 @@ def test_refiner_handles_each_batch_element_alone():
     alone = refiner(points[1:2], emb[1:2], obj[1:2], q0[1:2], t0[1:2])
     torch.testing.assert_close(whole.rotation[1:2], alone.rotation, atol=1e-6, rtol=1e-5)
     torch.testing.assert_close(whole.translation[1:2], alone.translation, atol=1e-6, rtol=1e-5)
+
+
+def test_texture_size_resizes_every_crop_and_runs_the_cnn_once():
+    from prgcn_modules.adapters.densefusion import gather_embedding
+
+    from prgcn_modules.nn.texture import resized_crop_features
+
+    torch.manual_seed(0)
+    cnn = tiny_texture().eval()
+    sized = DenseFusionNet(NUM_POINTS, NUM_OBJECTS, texture_encoder=cnn, texture_size=16).eval()
+    img, points, choose, obj = inputs(3)
+    crop_sizes = torch.tensor([[24, 32], [16, 20], [24, 32]])
+    g = torch.Generator().manual_seed(1)
+    inside = torch.randperm(16 * 20, generator=g)[:NUM_POINTS]  # pixels of the 16 x 20 crop
+    choose = choose.clone()
+    choose[1, 0] = (inside // 20) * 32 + inside % 20  # as indices into the padded 24 x 32
+    calls = []
+    hook = cnn.register_forward_hook(lambda module, args, out: calls.append(args[0].shape))
+    try:
+        emb = gather_embedding(cnn, img, choose[:, 0], crop_sizes, texture_size=16)
+    finally:
+        hook.remove()
+    assert not calls or all(shape[-2:] == (16, 16) for shape in calls)
+    expected = resized_crop_features(cnn, img, choose[:, 0], crop_sizes, 16).transpose(1, 2)
+    torch.testing.assert_close(emb, expected)
+    # each crop alone (eval mode): the same embedding as in the batch
+    alone = gather_embedding(cnn, img[1:2], choose[1:2, 0], crop_sizes[1:2], texture_size=16)
+    torch.testing.assert_close(alone[0], emb[1], atol=1e-5, rtol=1e-5)
+    with torch.no_grad():
+        out = sized(img, points, choose, obj, crop_sizes=crop_sizes)
+    assert out.pred_r.shape == (3, NUM_POINTS, 4) and torch.isfinite(out.pred_r).all()
+    torch.testing.assert_close(out.emb, emb)
+    with pytest.raises(InputError, match="texture_size must be a multiple of 8"):
+        DenseFusionNet(NUM_POINTS, NUM_OBJECTS, texture_encoder=cnn, texture_size=12)
