@@ -40,6 +40,7 @@ from ..io import atomic_write_text
 
 __all__ = [
     "DEFAULT_MODEL_TYPE",
+    "cpu_has_native_bf16",
     "SynthConfig",
     "DataConfig",
     "OptimConfig",
@@ -198,6 +199,25 @@ class RunConfig:
 
 # --------------------------------------------------------------------------------------------
 # dict <-> dataclass
+
+
+_NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+def cpu_has_native_bf16(cpuinfo: str | os.PathLike[str] = "/proc/cpuinfo") -> bool:
+    """True when this CPU computes bfloat16 natively (AVX512-BF16 or AMX-BF16 in the kernel's
+    ``cpuinfo`` flags), where ``train.bf16`` autocast speeds a step up (1.7x measured with
+    AMX); without them (e.g. an AVX2-only CPU) PyTorch emulates bf16 and autocast runs up to
+    10x slower. False when the flags cannot be read (another OS)."""
+    try:
+        text = Path(cpuinfo).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return False
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.partition(":")[2].split())
+            return any(flag in flags for flag in _NATIVE_BF16_FLAGS)
+    return False
 
 
 def _type_name(hint: Any) -> str:

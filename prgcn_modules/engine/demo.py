@@ -23,7 +23,7 @@ from typing import Any
 
 from ..io import atomic_write_text
 from .build import ensure_dataset, synth_dataset_path
-from .config import RunConfig, load_config
+from .config import RunConfig, cpu_has_native_bf16, load_config
 from .runlog import format_seconds, format_table
 
 __all__ = ["DEMO_CONFIG", "QUICK_CONFIG", "DemoResult", "demo_config", "run_demo"]
@@ -68,7 +68,9 @@ DEMO_CONFIG: dict[str, Any] = {
         "keep_last": 1,
         "log_every_steps": 10,
         "val_samples": 96,
-        "bf16": True,  # bfloat16 autocast: 1.7x the fp32 steps on this machine (AMX)
+        # bfloat16 autocast where the CPU computes it natively: 1.7x the fp32 steps with AMX;
+        # on a CPU without (AVX2 only) it is emulated and 10x slower, so fp32 there
+        "bf16": cpu_has_native_bf16(),
         "optim": {"lr": 1e-3, "schedule": "cosine", "warmup_steps": 40, "grad_clip_norm": 10.0},
     },
     "eval": {"batch_size": 32},

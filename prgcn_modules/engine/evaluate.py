@@ -18,6 +18,9 @@ BOP toolkit's direction) against the batch's GT pose and model points, and keeps
 - ``samples.jsonl`` — one line per sample (ids, errors, score) for custom analyses.
 - ``prn.md``, ``prn.json`` — for a model with PRN, the raw and refined clouds' Chamfer
   distances to the complete ground-truth cloud (:mod:`prgcn_modules.engine.refinement`).
+- ``estimator.md``, ``estimator.json`` — for a model with a pose estimate before refinement
+  (its output's ``estimate_rotation`` / ``estimate_translation``, DenseFusion-style), the same
+  report of that estimate; ``report.*`` is the final pose.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import importlib.util
 import json
 import math
 import os
+import statistics
 import time
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -67,6 +71,7 @@ __all__ = [
     "evaluate_predictions",
     "evaluate_model",
     "evaluate_scene_model",
+    "instance_ious",
     "SegmenterMiss",
     "SegmentedObjectSamples",
     "load_segmenter",
@@ -76,13 +81,15 @@ __all__ = [
     "read_bop_results",
     "plot_accuracy_curves",
     "compare_to_baseline",
+    "compare_estimator",
     "PUBLISHED_MEAN_AUC",
     "BOP_CSV_HEADER",
 ]
 
 BOP_CSV_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 #: ``predict(batch) -> (R (B,3,3), t (B,3), score (B,))``, or a 4-tuple whose last item is
-#: the refined cloud ``(B, M, 3)`` (or None) of a model with PRN (its report: refinement.py).
+#: the refined cloud ``(B, M, 3)`` (or None) of a model with PRN (its report: refinement.py),
+#: or a 5-tuple whose last item is the estimator's pose before refinement ``(R, t)`` (or None).
 Predictor = Callable[[Mapping[str, torch.Tensor]], tuple[torch.Tensor, ...]]
 
 
@@ -116,7 +123,14 @@ class EvaluationResult:
     baseline: PoseReport | None = None  # the trivial baseline on the same samples (baseline.py)
     refinement: RefinementReport | None = None  # PRN's clouds vs the complete GT (refinement.py)
     missed: int = 0  # objects a scene model did not find (counted as failures, error inf)
+    #: a scene model with a segmentation: the mean over instances of the IoU between the points
+    #: labelled with the instance's class and the instance's own points (0..1); None otherwise
+    mask_iou: float | None = None
     baseline_records: list[SampleRecord] = field(default_factory=list)  # the baseline's records
+    #: the estimator's pose before refinement, scored like ``report`` (a model whose output has
+    #: ``estimate_rotation`` / ``estimate_translation``, e.g. DenseFusion-style; else None)
+    estimator: PoseReport | None = None
+    estimator_records: list[SampleRecord] = field(default_factory=list)  # the estimator's records
 
 
 def pose_errors(
@@ -149,14 +163,17 @@ def pose_errors(
 def model_predictor(
     model: torch.nn.Module, *, device: torch.device | str = "cpu", bf16: bool = False
 ) -> Predictor:
-    """``predict(batch) -> (R (B,3,3), t (B,3), score (B,), refined)`` from a PRGCN-like model.
+    """``predict(batch) -> (R (B,3,3), t (B,3), score (B,), refined, estimate)`` from a
+    PRGCN-like model.
 
     The model is called as ``model(rgb_crop, choose, points, obj_index,
     crop_sizes=batch["crop_size"])`` (:func:`~prgcn_modules.engine.build.forward_batch`: each
     crop's valid size, so a sample's pose does not depend on its batch-mates) in eval mode under
     :func:`torch.inference_mode`; the score is the chosen hypothesis' confidence (the maximum of
     ``output.confidence`` over the points, the paper's eq. 1); ``refined`` is PRN's finest
-    cloud ``output.refined.fine`` (float32), None for a model without PRN.
+    cloud ``output.refined.fine`` (float32), None for a model without PRN; ``estimate`` is
+    ``(output.estimate_rotation, output.estimate_translation)`` (float32), the pose before a
+    refiner (DenseFusion-style models), None for a model whose output has no such fields.
     """
     device = torch.device(device)
 
@@ -171,7 +188,14 @@ def model_predictor(
         score = output.confidence.float().amax(dim=1)
         prn = getattr(output, "refined", None)
         refined = None if prn is None else prn.fine.float()
-        return output.rotation.float(), output.translation.float(), score, refined
+        estimate_rotation = getattr(output, "estimate_rotation", None)
+        estimate_translation = getattr(output, "estimate_translation", None)
+        estimate = (
+            None
+            if estimate_rotation is None or estimate_translation is None
+            else (estimate_rotation.float(), estimate_translation.float())
+        )
+        return output.rotation.float(), output.translation.float(), score, refined, estimate
 
     return predict
 
@@ -233,7 +257,9 @@ def evaluate_predictions(
         predict: ``predict(batch) -> (R (B,3,3), t (B,3) metres, score (B,))``, or with a
             fourth item, the refined cloud ``(B, M, 3)`` of a model with PRN (or None): then
             the raw and the refined clouds are also measured against ``batch["gt_points"]``
-            (``result.refinement``, :mod:`prgcn_modules.engine.refinement`).
+            (``result.refinement``, :mod:`prgcn_modules.engine.refinement`); with a fifth, the
+            estimator's pose before refinement ``(R, t)`` (or None): it is scored too
+            (``result.estimator``, the same report as ``result.report``).
         batches: collated batches (dicts as :func:`prgcn_modules.data.samples.collate` makes,
             with ``obj_id``, ``symmetric``, ``diameter``, GT pose and model points), or
             :class:`prgcn_modules.engine.data.LoadedBatch` pairs whose skipped items are counted.
@@ -251,6 +277,7 @@ def evaluate_predictions(
     names = dict(object_names or {})
     records: list[SampleRecord] = []
     baseline_records: list[SampleRecord] = []
+    estimator_records: list[SampleRecord] = []
     estimates: list[PoseEstimate] = []
     cloud_records = []
     image_time: dict[tuple[int, int], float] = {}
@@ -288,6 +315,10 @@ def evaluate_predictions(
             base_errors = pose_errors(base_rotation, base_translation, batch)
             baseline_records += _records(rows, *base_errors, names)
         records += _records(rows, add_errors, adds_errors, names)
+        estimate = extra[1] if len(extra) > 1 else None
+        if estimate is not None:
+            estimate_errors = pose_errors(estimate[0][:count], estimate[1][:count], batch)
+            estimator_records += _records(rows, *estimate_errors, names)
         refined = extra[0] if extra else None
         if refined is not None and "gt_points" in batch:
             gt_points = batch["gt_points"]
@@ -319,9 +350,13 @@ def evaluate_predictions(
     estimates = [e._replace(time_s=image_time[(e.scene_id, e.im_id)]) for e in estimates]
     settings = _report_settings(config)
     report = build_report(records, **settings)
+    if len(estimator_records) != len(records):  # not every batch had an estimate: no report
+        estimator_records = []
     return EvaluationResult(
         baseline=build_report(baseline_records, **settings) if baseline_records else None,
         baseline_records=baseline_records,
+        estimator=build_report(estimator_records, **settings) if estimator_records else None,
+        estimator_records=estimator_records,
         report=report,
         records=records,
         estimates=estimates,
@@ -486,7 +521,8 @@ def write_evaluation(
     preset: str | None = None,
 ) -> dict[str, Path]:
     """Write the report (md/csv/json), the plots, the BOP19 CSV and samples.jsonl (and, for a
-    model with PRN, ``prn.md``/``prn.json``: :mod:`prgcn_modules.engine.refinement`).
+    model with PRN, ``prn.md``/``prn.json``: :mod:`prgcn_modules.engine.refinement`; for a
+    model with a separate estimate before refinement, ``estimator.md``/``estimator.json``).
 
     Args:
         result: from :func:`evaluate_predictions`.
@@ -520,6 +556,11 @@ def write_evaluation(
         atomic_write_text(
             files["comparison"], compare_to_baseline(result.report, result.baseline, preset=preset)
         )
+    if result.estimator is not None:
+        files["estimator_markdown"] = folder / "estimator.md"
+        files["estimator_json"] = folder / "estimator.json"
+        write_markdown(result.estimator, files["estimator_markdown"])
+        write_json(result.estimator, files["estimator_json"])
     if result.refinement is not None:
         files.update(write_refinement(result.refinement, folder))
     lines = [
@@ -625,6 +666,18 @@ def compare_to_baseline(
     return text
 
 
+def compare_estimator(report: PoseReport, estimator: PoseReport) -> str:
+    """One line: the mean ADD(-S) < 0.1 d and ADD(-S) AUC of the estimator's pose (before
+    refinement) against the final pose's, in percent, with the difference in points."""
+    titles = report.column_titles()
+    parts = []
+    for key in ("add_or_adds_accuracy", "add_or_adds_auc"):
+        before = getattr(estimator.mean, key) * 100
+        after = getattr(report.mean, key) * 100
+        parts.append(f"mean {titles[key]} {before:.1f} % -> {after:.1f} % ({after - before:+.1f})")
+    return "estimator -> final pose: " + ", ".join(parts)
+
+
 # --------------------------------------------------------------------------------------------
 # scene models (batch_kind "scene", e.g. PVN3D-style): one record per object instance
 
@@ -655,6 +708,25 @@ def _instance_points(batch: Mapping[str, torch.Tensor], rows) -> tuple[torch.Ten
     for r, cloud in enumerate(clouds):
         padded[r, : len(cloud)] = cloud.float()
     return padded, lengths
+
+
+def instance_ious(
+    segmentation: torch.Tensor, instance_ids: torch.Tensor, rows: Sequence[tuple[int, int, int]]
+) -> list[float]:
+    """Per instance row ``(b, i, class)``: the IoU, over frame ``b``'s scene points, of the
+    points whose predicted label (the argmax of ``segmentation`` ``(B, N, O + 1)``, class 0 the
+    background) is ``class + 1`` and the instance's own points (``instance_ids[b] == i``).
+    Two instances of one class share the class's points (one instance per class, as PVN3D);
+    an instance with no point of its own and none predicted scores 0."""
+    labels = segmentation.detach().float().argmax(dim=-1).cpu()
+    instance_ids = instance_ids.cpu()
+    values = []
+    for b, i, cls in rows:
+        predicted = labels[b] == cls + 1
+        truth = instance_ids[b] == i
+        union = int((predicted | truth).sum())
+        values.append(int((predicted & truth).sum()) / union if union else 0.0)
+    return values
 
 
 def evaluate_scene_model(
@@ -702,6 +774,7 @@ def evaluate_scene_model(
     baseline_records: list[SampleRecord] = []
     estimates: list[PoseEstimate] = []
     skipped, missed = 0, 0
+    ious: list[float] = []
     reasons: dict[str, int] = {}
     model_seconds = 0.0
     was_training = model.training
@@ -746,6 +819,9 @@ def evaluate_scene_model(
             score = poses.score.detach().float().cpu()[bs, ins]
             add_errors, adds_errors = pose_errors(rotation, translation, truth)
             missed += int((~poses.found.cpu()[bs, ins]).sum())
+            segmentation = getattr(output, "segmentation", None)
+            if segmentation is not None:
+                ious += instance_ious(segmentation, batch["instance_ids"], rows)
             table = [(int(objects["obj_ids"][c]), diameters[c], symmetric[c]) for _, _, c in rows]
             if baseline is not None:
                 points, lengths = _instance_points(batch, rows)
@@ -790,6 +866,7 @@ def evaluate_scene_model(
         skip_reasons=reasons,
         seconds_per_sample=model_seconds / len(records),
         missed=missed,
+        mask_iou=statistics.fmean(ious) if ious else None,
     )
 
 
@@ -943,6 +1020,9 @@ def _add_misses(
     if baseline:
         result.baseline_records += _records(failures, inf, inf, names)
         result.baseline = build_report(result.baseline_records, **settings)
+    if result.estimator is not None:
+        result.estimator_records += _records(failures, inf, inf, names)
+        result.estimator = build_report(result.estimator_records, **settings)
 
 
 def _bop_dataset_name(bop, config) -> str:
@@ -1080,8 +1160,15 @@ def run_evaluation(
         print_fn(
             f"{source}: {result.missed} of {len(result.records)} objects not found "
             "(counted as failures)"
+            + (
+                ""
+                if result.mask_iou is None
+                else f"; segmentation mean IoU {100 * result.mask_iou:.1f} %"
+            )
         )
     print_fn(result.report.to_markdown())
+    if result.estimator is not None:
+        print_fn(compare_estimator(result.report, result.estimator))
     if result.refinement is not None:
         print_fn(result.refinement.to_markdown())
     if result.baseline is not None:

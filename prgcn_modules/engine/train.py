@@ -66,6 +66,7 @@ __all__ = [
     "Trainer",
     "phase_of_epoch",
     "learning_rate_factor",
+    "WARMUP_SHARE",
     "LR_SCHEDULES",
     "export_model",
     "make_deterministic",
@@ -115,6 +116,10 @@ def phase_of_epoch(epoch: int, config: RunConfig, *, has_prn: bool) -> str:
     return "joint"
 
 
+WARMUP_SHARE = 0.05
+"""The share of a time budget after which the warm-up is over, however few steps it took."""
+
+
 def learning_rate_factor(
     optim: Any,
     *,
@@ -127,7 +132,10 @@ def learning_rate_factor(
 ) -> float:
     """The multiplier of ``optim.lr`` for the next step (:class:`~.config.OptimConfig`).
 
-    - warm-up: ``min(1, (global_step + 1) / warmup_steps)`` when ``warmup_steps > 0``;
+    - warm-up: ``min(1, max((global_step + 1) / warmup_steps, elapsed / (WARMUP_SHARE ·
+      budget)))`` when ``warmup_steps > 0``: linear over ``warmup_steps`` steps, and over at the
+      latest after :data:`WARMUP_SHARE` of a time budget (a slow model that takes few steps in
+      its budget still gets its full rate, which the cosine then follows by the clock);
     - ``"step"`` (the paper): ``lr_decay`` from epoch ``max(1, round(lr_decay_at · epochs))``
       on, or from the moment ``elapsed ≥ lr_decay_at · budget`` when a time budget is set;
     - ``"cosine"``: ``(1 + cos(π p)) / 2`` with the run's progress
@@ -137,8 +145,10 @@ def learning_rate_factor(
     equal to one never interrupted (a run without a budget is).
     """
     warmup = int(optim.warmup_steps)
-    factor = min(1.0, (global_step + 1) / warmup) if warmup > 0 else 1.0
     time_share = elapsed / budget if budget else 0.0
+    factor = (
+        min(1.0, max((global_step + 1) / warmup, time_share / WARMUP_SHARE)) if warmup > 0 else 1.0
+    )
     if optim.schedule == "step":
         milestone = max(1, int(round(optim.lr_decay_at * epochs)))
         if epoch >= milestone or (budget and time_share >= optim.lr_decay_at):
@@ -520,6 +530,15 @@ class Trainer:
         return self._total_steps
 
     def _update_learning_rate(self, epoch: int, elapsed: float) -> None:
+        """Set both optimisers' rates for the next step: the configured rate times
+        :func:`learning_rate_factor` times the model's own ``lr_factor``.
+
+        ``lr_factor`` is a duck-typed hook: any model may define it (a float attribute or
+        property, read before every step; 1.0 when absent), e.g. a schedule the model keeps
+        in its own state (:class:`~prgcn_modules.adapters.densefusion.DenseFusionPoseModel`
+        decays it once its training distance is below ``decay_margin``). It is read from the
+        unwrapped model (``self.model``, not the DDP-wrapped step module).
+        """
         optim = self.train_config.optim
         factor = learning_rate_factor(
             optim,
@@ -529,7 +548,7 @@ class Trainer:
             total_steps=self.total_steps(),
             elapsed=elapsed,
             budget=self.train_config.time_budget_s,
-        )
+        ) * float(getattr(self.model, "lr_factor", 1.0))
         for group in self.optimizer.param_groups:
             group["lr"] = optim.lr * factor
         if self.disc_optimizer is not None:

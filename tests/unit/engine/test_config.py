@@ -166,3 +166,18 @@ def test_optional_and_nested_sections():
     assert data.synth.num_scenes == 2
     with pytest.raises(ConfigError, match=r"'data\.synth' must be a mapping"):
         config_from_dict(RunConfig, {"data": {"synth": 3}})
+
+
+def test_native_bf16_is_read_from_the_cpu_flags(tmp_path):
+    from prgcn_modules.engine.config import cpu_has_native_bf16
+
+    amx = tmp_path / "amx"
+    amx.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f amx_bf16 amx_tile\n")
+    avx512 = tmp_path / "avx512"
+    avx512.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f avx512_bf16\n")
+    avx2 = tmp_path / "avx2"
+    avx2.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f\nbugs\t\t: amx_bf16\n")
+    assert cpu_has_native_bf16(amx) and cpu_has_native_bf16(avx512)
+    assert not cpu_has_native_bf16(avx2)  # only the flags line counts
+    assert not cpu_has_native_bf16(tmp_path / "missing")
+    assert isinstance(cpu_has_native_bf16(), bool)

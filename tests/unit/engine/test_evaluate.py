@@ -214,3 +214,64 @@ def test_a_samples_pose_does_not_depend_on_its_batch_mates(tiny_dataset, tiny_mo
         np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-5)
         np.testing.assert_allclose(a.translation, b.translation, atol=1e-6)
         assert a.score == pytest.approx(b.score, abs=1e-6)
+
+
+def test_a_densefusion_model_reports_its_estimator_beside_the_final_pose(
+    tiny_dataset, tiny_model_file, tmp_path
+):
+    """``result.estimator`` scores the pose before the refiner (None for PR-GCN); until the
+    refiner has started the final pose is the estimator's, so the two reports are equal."""
+    from prgcn_modules.adapters.densefusion import DenseFusionPoseModel
+
+    from prgcn_modules.data.samples import collate
+    from prgcn_modules.engine.build import load_trained_model, open_bop, open_sample_dataset
+    from prgcn_modules.engine.evaluate import compare_estimator
+
+    prgcn, state, config = load_trained_model(tiny_model_file)
+    bop = open_bop(tiny_dataset, "test", config.data)
+    dataset = open_sample_dataset(bop, config.data, train=False, seed=0)
+    batches = [collate([dataset[i] for i in range(min(len(dataset), 4))])]
+    assert evaluate_model(prgcn, batches).estimator is None
+
+    torch.manual_seed(0)
+    model = DenseFusionPoseModel(
+        len(state["objects"]["obj_ids"]),
+        config.data.num_points,
+        texture_pyramid_channels=8,
+        texture_psp_channels=16,
+        texture_up_channels=(16,),
+    )
+    result = evaluate_model(model, batches)
+    assert result.estimator is not None and not bool(model.refining)
+    assert result.estimator.to_dict() == result.report.to_dict()
+    assert result.estimator_records == result.records
+    files = write_evaluation(result, tmp_path / "eval", plots=False)
+    assert json.loads(files["estimator_json"].read_text()) == json.loads(
+        files["json"].read_text()
+    )
+    assert files["estimator_markdown"].name == "estimator.md"
+    line = compare_estimator(result.report, result.estimator)
+    assert line.startswith("estimator -> final pose: mean ADD(-S) <0.1d") and "(+0.0)" in line
+
+    model.refining.fill_(True)  # the refiner started: the final pose is the refined one
+    refined = evaluate_model(model, batches)
+    assert refined.estimator.to_dict() == result.report.to_dict()  # the same estimator
+    assert [r.add for r in refined.records] != [r.add for r in result.records]
+
+
+def test_instance_ious_by_hand():
+    from prgcn_modules.engine.evaluate import instance_ious
+
+    # one frame, 6 points; class 0 is the background. Instance 0 (object class 1) owns points
+    # 0-2, instance 1 (class 0) owns points 3-4, point 5 is background.
+    instance_ids = torch.tensor([[0, 0, 0, 1, 1, -1]])
+    predicted = torch.tensor([[2, 2, 0, 1, 0, 2]])  # labels: class c is label c + 1
+    segmentation = torch.nn.functional.one_hot(predicted, 3).float()
+    rows = [(0, 0, 1), (0, 1, 0)]
+    # instance 0: predicted label 2 on points {0, 1, 5}, truth {0, 1, 2}: 2 / 4
+    # instance 1: predicted label 1 on {3}, truth {3, 4}: 1 / 2
+    assert instance_ious(segmentation, instance_ids, rows) == pytest.approx([0.5, 0.5])
+    none = torch.nn.functional.one_hot(torch.zeros(1, 6, dtype=torch.int64), 3).float()
+    assert instance_ious(none, instance_ids, rows) == [0.0, 0.0]
+    perfect = torch.nn.functional.one_hot(torch.tensor([[2, 2, 2, 1, 1, 0]]), 3).float()
+    assert instance_ious(perfect, instance_ids, rows) == [1.0, 1.0]

@@ -20,7 +20,7 @@ from prgcn_modules.engine.config import OptimConfig, load_config
 from prgcn_modules.engine.curves import format_curves, plot_learning_curves, read_curves
 from prgcn_modules.engine.evaluate import compare_to_baseline, evaluate_predictions
 from prgcn_modules.engine.seeding import seed_everything
-from prgcn_modules.engine.train import Trainer, learning_rate_factor
+from prgcn_modules.engine.train import WARMUP_SHARE, Trainer, learning_rate_factor
 from prgcn_modules.errors import ConfigError, InputError, ShapeError
 from prgcn_modules.ops import quaternion_to_matrix
 
@@ -148,6 +148,28 @@ def test_learning_rate_factor_warmup_cosine_and_budget():
     # a time budget: the larger share wins
     assert f(10, elapsed=75.0, budget=100.0) == pytest.approx(0.5 * (1 + math.cos(0.75 * math.pi)))
     assert f(80, elapsed=10.0, budget=100.0) == pytest.approx(0.5 * (1 + math.cos(0.8 * math.pi)))
+
+
+def test_learning_rate_warmup_ends_by_the_clock_for_a_slow_budgeted_run():
+    # A run that takes 4 s a step in a 200 s budget: warm-up over 40 steps would last 160 s,
+    # the whole run. WARMUP_SHARE (5 %) of the budget ends it at 10 s whatever the step count.
+    optim = OptimConfig(schedule="cosine", warmup_steps=40)
+    f = lambda step, elapsed: learning_rate_factor(  # noqa: E731
+        optim, epoch=0, global_step=step, epochs=5, total_steps=10_000, elapsed=elapsed,
+        budget=200.0,
+    )
+    assert WARMUP_SHARE == 0.05
+    cosine = lambda share: 0.5 * (1 + math.cos(math.pi * share))  # noqa: E731
+    assert f(0, 4.0) == pytest.approx(max(1 / 40, 4.0 / 10.0) * cosine(0.02))  # 0.4: the clock
+    assert f(2, 10.0) == pytest.approx(cosine(0.05))  # full rate after 10 s, 3 steps
+    assert f(30, 120.0) == pytest.approx(cosine(0.6))
+    # a fast run: the steps end the warm-up first (40 steps in 2 s)
+    assert f(39, 2.0) == pytest.approx(cosine(0.01))
+    assert f(19, 1.0) == pytest.approx(0.5 * cosine(0.005))  # max(20/40, 1/10)
+    # no budget: steps alone, as before
+    assert learning_rate_factor(
+        optim, epoch=0, global_step=3, epochs=5, total_steps=100
+    ) == pytest.approx(0.1 * cosine(0.03))
 
 
 def test_learning_rate_factor_step_schedule_by_epoch_or_by_budget():
