@@ -113,6 +113,19 @@ CPU_SA_NPOINTS = (512, 256, 128, 32)  # for data.scene.CPU_N_SCENE = 2,048 point
 """The set-abstraction sample counts used on the CPU, for ``data.scene.CPU_N_SCENE`` = 2,048
 points."""
 SA_RADII = ((0.0175, 0.025), (0.025, 0.05), (0.05, 0.1), (0.1, 0.2))
+"""PVN3D's ball radii per PointNet++ level (metres), set for its 12,288 scene points."""
+CPU_RADIUS_SCALE = 2.5
+"""The radii's scale on the CPU (2,048 points): PVN3D's first-level balls hold about 3 of our
+points; scaled by 2.5 they hold 10-30, as PVN3D's do at 12,288 points."""
+CPU_TEXTURE_STRIDE = 16
+"""The RGB backbone's output stride on the CPU (PSPNet, PVN3D: 8): its last layer at 8 costs
+a quarter of a CPU step on whole 320 x 240 frames; at 16, 40 % of a step less in all."""
+HEAD_CHANNELS = (1024, 512)
+"""PVN3D's hidden widths of the three heads (each then narrows to 128 or 256 before its
+output)."""
+CPU_HEAD_CHANNELS = (256, 128)
+"""The heads' hidden widths on the CPU: PVN3D's widths cost 60 % of a CPU step at 2,048
+points."""
 SA_NSAMPLES = ((16, 32), (16, 32), (16, 32), (16, 32))
 LOSS_WEIGHTS = (2.0, 1.0, 1.0)  # segmentation, keypoints, centre (PVN3D's training script)
 FILLS = ("none", "nearest")
@@ -459,6 +472,11 @@ class PVN3DNet(_PVN3DBody):
         rgb_channels: width of the RGB embedding (PVN3D: 128).
         sa_npoints: FPS centres of the 4 PointNet++ levels (PVN3D: 2048, 1024, 512, 128 for
             12,288 points; :meth:`cpu` uses :data:`CPU_SA_NPOINTS` for 2,048).
+        radius_scale: every ball radius is PVN3D's (:data:`SA_RADII`) times this; scale it
+            with the points' spacing (:meth:`cpu`: :data:`CPU_RADIUS_SCALE`).
+        head_channels: the two hidden widths of the heads (PVN3D: :data:`HEAD_CHANNELS`;
+            :meth:`cpu`: :data:`CPU_HEAD_CHANNELS`); each head then narrows to 128 (keypoints:
+            256) or the hidden width if smaller, then to its output.
         texture: the RGB branch, default ``TextureEncoder(rgb_channels)``; any module with
             ``forward_at(rgb, choose) -> (B, N, rgb_channels)``.
 
@@ -474,9 +492,19 @@ class PVN3DNet(_PVN3DBody):
         point_feature_channels: int = 3,
         rgb_channels: int = 128,
         sa_npoints: Sequence[int] = PVN3D_SA_NPOINTS,
+        radius_scale: float = 1.0,
+        head_channels: Sequence[int] = HEAD_CHANNELS,
         texture: nn.Module | None = None,
     ) -> None:
         super().__init__()
+        if not (isinstance(radius_scale, int | float) and radius_scale > 0):
+            raise InputError(f"radius_scale must be a positive number; got {radius_scale!r}")
+        head_channels = tuple(head_channels)
+        if len(head_channels) != 2:
+            raise InputError(
+                f"head_channels must be the heads' two hidden widths; got {head_channels!r}"
+            )
+        head_channels = tuple(check_positive_int(c, "head_channels entry") for c in head_channels)
         self.num_objects = check_positive_int(num_objects, "num_objects")
         self.num_keypoints = check_positive_int(num_keypoints, "num_keypoints")
         self.point_feature_channels = check_positive_int(
@@ -484,19 +512,30 @@ class PVN3DNet(_PVN3DBody):
         )
         self.rgb_channels = check_positive_int(rgb_channels, "rgb_channels")
         self.texture = TextureEncoder(rgb_channels) if texture is None else texture
-        self.pointnet2 = PointNet2MSG(point_feature_channels, npoints=sa_npoints)
+        self.radius_scale = float(radius_scale)
+        self.head_channels = head_channels
+        radii = tuple(tuple(r * self.radius_scale for r in level) for level in SA_RADII)
+        self.pointnet2 = PointNet2MSG(point_feature_channels, npoints=sa_npoints, radii=radii)
         self.fusion = DenseFusionBlock(rgb_channels, self.pointnet2.out_channels)
         width = self.fusion.out_channels
-        self.seg_head = _shared_mlp_1d((width, 1024, 512, 128, num_objects + 1), last_plain=True)
-        self.keypoint_head = _shared_mlp_1d(
-            (width, 1024, 512, 256, 3 * num_keypoints), last_plain=True
+        narrow = lambda last: min(last, head_channels[1])  # noqa: E731
+        self.seg_head = _shared_mlp_1d(
+            (width, *head_channels, narrow(128), num_objects + 1), last_plain=True
         )
-        self.centre_head = _shared_mlp_1d((width, 1024, 512, 128, 3), last_plain=True)
+        self.keypoint_head = _shared_mlp_1d(
+            (width, *head_channels, narrow(256), 3 * num_keypoints), last_plain=True
+        )
+        self.centre_head = _shared_mlp_1d(
+            (width, *head_channels, narrow(128), 3), last_plain=True
+        )
 
     @classmethod
     def cpu(cls, num_objects: int, **overrides) -> PVN3DNet:
-        """The CPU-sized host: :data:`CPU_SA_NPOINTS` (for ``data.scene.CPU_N_SCENE`` points)."""
+        """The CPU-sized host for ``data.scene.CPU_N_SCENE`` points: :data:`CPU_SA_NPOINTS`,
+        :data:`CPU_RADIUS_SCALE`, :data:`CPU_HEAD_CHANNELS`."""
         overrides.setdefault("sa_npoints", CPU_SA_NPOINTS)
+        overrides.setdefault("radius_scale", CPU_RADIUS_SCALE)
+        overrides.setdefault("head_channels", CPU_HEAD_CHANNELS)
         return cls(num_objects, **overrides)
 
     def extra_repr(self) -> str:
@@ -614,14 +653,35 @@ def attach(
 # ---------------------------------------------------------------------------------------------
 
 
-def focal_loss(logits: torch.Tensor, labels: torch.Tensor, *, gamma: float = 2.0) -> torch.Tensor:
+CLASS_WEIGHTINGS = ("none", "balanced")
+
+
+def focal_loss(
+    logits: torch.Tensor,
+    labels: torch.Tensor,
+    *,
+    gamma: float = 2.0,
+    class_weighting: str = "none",
+) -> torch.Tensor:
     """Mean focal loss ``−(1 − p_t)^γ log p_t`` over all points (Lin et al.; PVN3D, γ = 2).
+
+    ``class_weighting="balanced"`` weights each point by ``1 / sqrt(f_c)``, ``f_c`` the share
+    of the batch's points of its class, normalised so that the weights average 1 over the
+    points: an object that covers 2 % of a scene then counts 7 times as much per point as the
+    background's 90 %. ``"none"`` (PVN3D) weights every point alike.
 
     Args:
         logits: ``(B, N, O + 1)``; labels: ``(B, N)`` int64 in ``[0, O]``.
     """
-    log_p = F.log_softmax(logits, dim=-1).gather(-1, labels[..., None].long())[..., 0]
+    check_choice(class_weighting, "class_weighting", CLASS_WEIGHTINGS)
+    labels = labels.long()
+    log_p = F.log_softmax(logits, dim=-1).gather(-1, labels[..., None])[..., 0]
     weight = (1.0 - log_p.detach().exp()) ** gamma  # PVN3D takes p_t without gradient
+    if class_weighting == "balanced":
+        counts = torch.bincount(labels.reshape(-1), minlength=logits.shape[-1]).to(log_p.dtype)
+        per_class = (counts.clamp_min(1) / labels.numel()).rsqrt()  # 1 / sqrt(share)
+        per_point = per_class[labels]
+        weight = weight * per_point / per_point.mean()
     return -(weight * log_p).mean()
 
 
@@ -649,14 +709,23 @@ class PVN3DLoss(nn.Module):
     batch (``labels``, ``keypoint_offsets``, ``centre_offsets``) -> :class:`PVN3DLosses`.
     """
 
-    def __init__(self, *, gamma: float = 2.0, weights: Sequence[float] = LOSS_WEIGHTS) -> None:
+    def __init__(
+        self,
+        *,
+        gamma: float = 2.0,
+        weights: Sequence[float] = LOSS_WEIGHTS,
+        class_weighting: str = "none",
+    ) -> None:
         super().__init__()
         self.gamma = float(gamma)
+        self.class_weighting = check_choice(class_weighting, "class_weighting", CLASS_WEIGHTINGS)
         self.weights = tuple(float(w) for w in weights)
 
     def forward(self, output: PVN3DOutput, batch: Mapping[str, torch.Tensor]) -> PVN3DLosses:
         labels = batch["labels"]
-        seg = focal_loss(output.segmentation, labels, gamma=self.gamma)
+        seg = focal_loss(
+            output.segmentation, labels, gamma=self.gamma, class_weighting=self.class_weighting
+        )
         kp = masked_offset_l1(output.keypoint_offsets, batch["keypoint_offsets"], labels)
         ctr = masked_offset_l1(output.centre_offsets, batch["centre_offsets"], labels)
         w_seg, w_kp, w_ctr = self.weights
@@ -765,7 +834,7 @@ def estimate_poses(
     model_centres: torch.Tensor,
     *,
     bandwidth: float = 0.08,
-    min_points: int = 10,
+    min_points: int = 1,
     max_seeds: int = 512,
     labels: torch.Tensor | None = None,
 ) -> VotedPoses:
@@ -946,7 +1015,7 @@ def segment_frame(
 # ---------------------------------------------------------------------------------------------
 
 VARIANTS = ("pvn3d", "pvn3d+mmfgcn")
-"""The registered ``model.type`` names of the PVN3D-style host (the paper's Table 4 rows)."""
+"""The registered ``model.type`` names of the PVN3D-style host (the paper's Table 6 rows)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -958,13 +1027,19 @@ class PVN3DPoseConfig:
     num_keypoints: int = 8  # K FPS keypoints per object (PVN3D)
     rgb_channels: int = 128  # RGB embedding width (PVN3D)
     sa_npoints: tuple[int, ...] = CPU_SA_NPOINTS  # PointNet++ FPS centres; PVN3D_SA_NPOINTS on GPU
+    radius_scale: float = CPU_RADIUS_SCALE  # PointNet++ ball radii x this; PVN3D (12,288 pts): 1
+    head_channels: tuple[int, ...] = CPU_HEAD_CHANNELS  # heads' hidden widths; PVN3D: 1024, 512
     texture_pyramid_channels: int = 128  # the RGB branch's PSPNet widths (TextureEncoder's)
     texture_psp_channels: int = 256
     texture_up_channels: tuple[int, ...] = (128, 64)
+    texture_output_stride: int = CPU_TEXTURE_STRIDE  # RGB backbone's output stride; PVN3D: 8
+    texture_precision: str = "fp32"  # "bf16": autocast the RGB branch's convolutions
     k: int = 30  # MMF-GCN's kNN neighbours over the scene cloud (paper), pvn3d+mmfgcn only
     gamma: float = 2.0  # focal loss exponent (PVN3D)
+    class_weighting: str = "balanced"  # focal loss per-class weights; PVN3D: "none"
+    loss_weights: tuple[float, ...] = LOSS_WEIGHTS  # segmentation, keypoints, centre
     bandwidth: float = 0.08  # MeanShift bandwidth in metres (PVN3D's evaluation)
-    min_points: int = 10  # an object predicted on fewer scene points is not found
+    min_points: int = 1  # an object predicted on fewer scene points is not found
     max_seeds: int = 512  # MeanShift seeds per vote cloud (memory bound)
 
 
@@ -1020,13 +1095,19 @@ class PVN3DPoseModel(nn.Module):
         num_keypoints: int = 8,
         rgb_channels: int = 128,
         sa_npoints: Sequence[int] = CPU_SA_NPOINTS,
+        radius_scale: float = CPU_RADIUS_SCALE,
+        head_channels: Sequence[int] = CPU_HEAD_CHANNELS,
         texture_pyramid_channels: int = 128,
         texture_psp_channels: int = 256,
         texture_up_channels: Sequence[int] = (128, 64),
+        texture_output_stride: int = CPU_TEXTURE_STRIDE,
+        texture_precision: str = "fp32",
         k: int = 30,
         gamma: float = 2.0,
+        class_weighting: str = "balanced",
+        loss_weights: Sequence[float] = LOSS_WEIGHTS,
         bandwidth: float = 0.08,
-        min_points: int = 10,
+        min_points: int = 1,
         max_seeds: int = 512,
     ) -> None:
         super().__init__()
@@ -1041,15 +1122,27 @@ class PVN3DPoseModel(nn.Module):
             num_keypoints=num_keypoints,
             rgb_channels=rgb_channels,
             sa_npoints=tuple(sa_npoints),
+            radius_scale=radius_scale,
+            head_channels=tuple(head_channels),
             texture=TextureEncoder(
                 rgb_channels,
                 pyramid_channels=texture_pyramid_channels,
                 psp_channels=texture_psp_channels,
                 up_channels=tuple(texture_up_channels),
+                output_stride=texture_output_stride,
+                precision=texture_precision,
             ),
         )
         self.net: _PVN3DBody = host if self.variant == "pvn3d" else attach(host, mmfgcn={"k": k})
-        self.criterion = PVN3DLoss(gamma=gamma)
+        loss_weights = tuple(float(w) for w in loss_weights)
+        if len(loss_weights) != 3 or not all(w >= 0 for w in loss_weights):
+            raise InputError(
+                "loss_weights must be three non-negative weights (segmentation, keypoints, "
+                f"centre); got {loss_weights!r}"
+            )
+        self.criterion = PVN3DLoss(
+            gamma=gamma, class_weighting=class_weighting, weights=loss_weights
+        )
 
     @classmethod
     def from_config(cls, config: PVN3DPoseConfig) -> PVN3DPoseModel:

@@ -246,7 +246,7 @@ def build_dgcnn_baseline(**options: Any) -> torch.nn.Module:
 def densefusion_factory(variant: str):
     """The factory of ``model.type: <variant>`` for the DenseFusion-style host and its PR-GCN
     variants (``densefusion``, ``densefusion+prn``, ``densefusion+mmfgcn``,
-    ``densefusion+both``, the paper's Table 4): a
+    ``densefusion+both``, the paper's Table 6): a
     :class:`~prgcn_modules.adapters.densefusion.DenseFusionPoseModel` from
     :class:`~prgcn_modules.adapters.densefusion.DenseFusionPoseConfig` fields."""
 
@@ -264,7 +264,7 @@ def densefusion_factory(variant: str):
 
 def pvn3d_factory(variant: str):
     """The factory of ``model.type: <variant>`` for the PVN3D-style host (``pvn3d``,
-    ``pvn3d+mmfgcn``, the paper's Table 4): a scene model
+    ``pvn3d+mmfgcn``, the paper's Table 6): a scene model
     (:class:`~prgcn_modules.adapters.pvn3d.PVN3DPoseModel`, CPU-sized by default) from
     :class:`~prgcn_modules.adapters.pvn3d.PVN3DPoseConfig` fields. ``num_points`` (the object
     samples' size) does not apply and is dropped; the scene size is ``data.n_scene``."""
@@ -487,6 +487,27 @@ def _legacy_translation(config: RunConfig, weights: Mapping[str, Any]) -> RunCon
     return config
 
 
+# The PVN3D-style host's CPU sizing before it had these keys (2026-12-22): PVN3D's own widths
+# and radii, and the output stride 8 of its RGB branch.
+_PVN3D_LEGACY = {"radius_scale": 1.0, "head_channels": [1024, 512], "texture_output_stride": 8}
+
+
+def _legacy_pvn3d(config: RunConfig, weights: Mapping[str, Any]) -> RunConfig:
+    """A PVN3D-style model saved before ``radius_scale``, ``head_channels`` and
+    ``texture_output_stride`` existed was built with PVN3D's values of them (1024-wide heads),
+    and loads with those (today's CPU defaults would not fit its weights)."""
+    model = config.model
+    head = weights.get("net.seg_head.0.weight") if isinstance(weights, Mapping) else None
+    if (
+        str(model.get("type")) in ("pvn3d", "pvn3d+mmfgcn")
+        and not any(key in model for key in _PVN3D_LEGACY)
+        and head is not None
+        and int(head.shape[0]) == _PVN3D_LEGACY["head_channels"][0]
+    ):
+        return replace(config, model={**model, **_PVN3D_LEGACY})
+    return config
+
+
 def load_trained_model(
     path: str | os.PathLike[str], *, device: torch.device | str = "cpu"
 ) -> tuple[torch.nn.Module, dict[str, Any], RunConfig]:
@@ -502,7 +523,7 @@ def load_trained_model(
         config = config_from_dict(RunConfig, state["config"])
     except ConfigError as error:
         raise CheckpointError(f"checkpoint {path} holds an unusable config: {error}") from error
-    config = _legacy_translation(config, state["model"])
+    config = _legacy_pvn3d(_legacy_translation(config, state["model"]), state["model"])
     objects = state["objects"]
     try:
         model = build_model(config, num_objects=len(objects["obj_ids"]))

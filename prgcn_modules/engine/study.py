@@ -119,11 +119,12 @@ METRIC_TITLES = {
 """The report-row fields (:class:`prgcn_modules.report.ReportRow`) a study can tabulate, with
 their column titles."""
 
-DEFAULT_BUDGET_S = 200.0
-"""Training seconds per (variant, seed) by default: the six generalization variants x two
-seeds x (200 s + evaluation) fit in about 60 minutes on 2 CPU cores."""
-DEFAULT_SEEDS = (0, 1)
-"""The seeds of a study by default (``--seeds 0,1``): two, so that the spread exists."""
+DEFAULT_BUDGET_S = 240.0
+"""Training seconds per (variant, seed) by default: the six generalization variants x three
+seeds x (240 s + evaluation) fit in about 85 minutes on 2 CPU cores."""
+DEFAULT_SEEDS = (0, 1, 2)
+"""The seeds of a study by default (``--seeds 3``): three, so that the spread exists and the
+standard error of a difference is not the spread of a single pair."""
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 _RESULT_FILE = "study-result.json"
@@ -257,7 +258,14 @@ class Study:
 # The demo's small PR-GCN (engine/demo.py: every choice measured to learn in a CPU budget).
 _PRGCN = {"type": "prgcn", **DEMO_CONFIG["model"]}
 # The DenseFusion-style host with CPU-sized PRN / MMF-GCN parts (the same M, k, d as _PRGCN).
+# Its RGB branch is CPU-sized as the demo's: every crop resized to 32 x 32 (one encoder call
+# per batch instead of one per crop size) and the PR-GCN texture encoder's widths (DenseFusion:
+# 512 / 1024 / 256, 64, 64): 26 samples/s against 9 as DenseFusion's (2 cores, fp32).
 _DENSEFUSION = {
+    "texture_size": 32,
+    "texture_pyramid_channels": 128,
+    "texture_psp_channels": 256,
+    "texture_up_channels": [128, 64],
     "num_refined": 128,
     "num_refined_samples": 64,
     "k": 16,

@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 import torch
 from prgcn_modules.adapters.pvn3d import (
+    CPU_HEAD_CHANNELS,
+    CPU_RADIUS_SCALE,
     FUSION_CHANNELS,
+    SA_RADII,
     MMFGCNFusion,
     PVN3DLoss,
     PVN3DNet,
@@ -358,3 +361,48 @@ def test_cpu_host_uses_the_cpu_levels():
     host = PVN3DNet.cpu(2, texture=TextureEncoder(128, up_channels=(), psp_channels=32))
     assert host.pointnet2.npoints == (512, 256, 128, 32)
     assert np.array(host.pointnet2.npoints).tolist() == [m.npoint for m in host.pointnet2.sa]
+
+
+def test_cpu_host_scales_the_radii_and_narrows_the_heads():
+    texture = TextureEncoder(128, up_channels=(), psp_channels=32)
+    host = PVN3DNet.cpu(3, texture=texture)
+    assert host.radius_scale == CPU_RADIUS_SCALE == 2.5
+    first = host.pointnet2.sa[0].radii
+    assert first == pytest.approx((0.0175 * 2.5, 0.025 * 2.5))
+    for level, module in enumerate(host.pointnet2.sa):
+        assert module.radii == pytest.approx(tuple(r * 2.5 for r in SA_RADII[level]))
+    widths = [m.out_channels for m in host.seg_head if isinstance(m, torch.nn.Conv1d)]
+    assert widths == [*CPU_HEAD_CHANNELS, 128, 4]  # 3 objects + background
+    widths = [m.out_channels for m in host.keypoint_head if isinstance(m, torch.nn.Conv1d)]
+    assert widths == [256, 128, 128, 3 * 8]  # the 256 narrows to the hidden width 128
+    full = PVN3DNet(3, texture=TextureEncoder(128, up_channels=(), psp_channels=32))
+    assert full.pointnet2.sa[0].radii == SA_RADII[0]  # PVN3D's own by default
+    widths = [m.out_channels for m in full.keypoint_head if isinstance(m, torch.nn.Conv1d)]
+    assert widths == [1024, 512, 256, 24]
+    with pytest.raises(InputError, match="radius_scale"):
+        PVN3DNet(3, radius_scale=0.0, texture=texture)
+    with pytest.raises(InputError, match="head_channels"):
+        PVN3DNet(3, head_channels=(256,), texture=texture)
+
+
+def test_balanced_focal_loss_by_hand():
+    # 4 points: 3 background, 1 object. shares 3/4 and 1/4 -> weights 1/sqrt(.75), 1/sqrt(.25),
+    # normalised to average 1 over the points.
+    logits = torch.tensor([[[1.0, 0.0], [0.5, 0.0], [2.0, 0.0], [0.0, 0.3]]])
+    labels = torch.tensor([[0, 0, 0, 1]])
+    p_t = torch.softmax(logits, -1)[0].gather(-1, labels[0, :, None])[:, 0]
+    raw = torch.tensor([1 / math.sqrt(0.75)] * 3 + [1 / math.sqrt(0.25)])
+    weights = raw / raw.mean()
+    expected = (-weights * (1 - p_t) ** 2 * p_t.log()).mean()
+    torch.testing.assert_close(focal_loss(logits, labels, class_weighting="balanced"), expected)
+    # one class only: every weight is 1, the plain loss
+    same = torch.zeros(1, 4, dtype=torch.int64)
+    torch.testing.assert_close(
+        focal_loss(logits, same, class_weighting="balanced"), focal_loss(logits, same)
+    )
+    # a rare class's point counts more than under "none"
+    plain = PVN3DLoss()
+    balanced = PVN3DLoss(class_weighting="balanced")
+    assert balanced.class_weighting == "balanced" and plain.class_weighting == "none"
+    with pytest.raises(InputError, match="class_weighting"):
+        focal_loss(logits, labels, class_weighting="inverse")

@@ -238,3 +238,31 @@ def test_coordinate_head_checkpoints_from_before_the_votes_load_as_fit(tmp_path)
     state = {"model": votes.state_dict(), "config": data, "objects": {"obj_ids": [1, 2]}}
     loaded, _, loaded_config = load_trained_model(save_checkpoint(tmp_path / "new.pt", state))
     assert "translation" not in loaded_config.model and loaded.head.translation == "offset"
+
+
+def test_pvn3d_checkpoints_from_before_the_cpu_sizing_load_with_pvn3d_widths(tmp_path):
+    """A PVN3D-style model saved before ``head_channels``, ``radius_scale`` and
+    ``texture_output_stride`` existed had PVN3D's 1024-wide heads, radii and stride 8: it loads
+    with those, weights and all; a current one keeps today's CPU sizing."""
+    small = ["model.type=pvn3d", "model.texture_psp_channels=32", "model.texture_up_channels=[]"]
+    old_cfg = config(
+        *small, "model.head_channels=[1024,512]", "model.radius_scale=1.0",
+        "model.texture_output_stride=8",
+    )
+    model = build_model(old_cfg, num_objects=2)
+    data = config_to_dict(old_cfg)
+    for key in ("head_channels", "radius_scale", "texture_output_stride"):
+        del data["model"][key]  # as written before these keys existed
+    state = {"model": model.state_dict(), "config": data, "objects": {"obj_ids": [1, 2]}}
+    loaded, _, loaded_config = load_trained_model(save_checkpoint(tmp_path / "old.pt", state))
+    assert loaded_config.model["head_channels"] == [1024, 512]
+    assert loaded.net.radius_scale == 1.0 and loaded.net.pointnet2.sa[0].radii == (0.0175, 0.025)
+    assert loaded.net.texture.config.output_stride == 8
+    for name, tensor in model.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[name], tensor)
+    current = build_model(config(*small), num_objects=2)
+    data = config_to_dict(config(*small))
+    state = {"model": current.state_dict(), "config": data, "objects": {"obj_ids": [1, 2]}}
+    loaded, _, loaded_config = load_trained_model(save_checkpoint(tmp_path / "new.pt", state))
+    assert "head_channels" not in loaded_config.model
+    assert loaded.net.head_channels == (256, 128) and loaded.net.radius_scale == 2.5
