@@ -78,6 +78,12 @@ __all__ = [
     "FUSION_CHANNELS",
     "PVN3D_SA_NPOINTS",
     "CPU_SA_NPOINTS",
+    "SA_RADII",
+    "CPU_RADIUS_SCALE",
+    "HEAD_CHANNELS",
+    "CPU_HEAD_CHANNELS",
+    "CPU_TEXTURE_STRIDE",
+    "CLASS_WEIGHTINGS",
     "PVN3DOutput",
     "PVN3DLosses",
     "VotedPoses",
@@ -447,6 +453,8 @@ class _PVN3DBody(nn.Module):
         rgb_emb = self.texture.forward_at(rgb, choose)  # (B, N, 128)
         cld_emb = self.pointnet2(points, point_features)  # (B, N, 128)
         fused = self.fusion(rgb_emb, cld_emb, points).transpose(1, 2)  # (B, 1792, N)
+        if getattr(self, "colour_skip", False):  # each point's own features beside the fusion
+            fused = torch.cat([fused, point_features.transpose(1, 2).to(fused.dtype)], dim=1)
         segmentation = self.seg_head(fused).transpose(1, 2)  # (B, N, O + 1)
         keypoints = self.keypoint_head(fused).view(B, self.num_keypoints, 3, N)
         centre = self.centre_head(fused)  # (B, 3, N)
@@ -477,6 +485,8 @@ class PVN3DNet(_PVN3DBody):
         head_channels: the two hidden widths of the heads (PVN3D: :data:`HEAD_CHANNELS`;
             :meth:`cpu`: :data:`CPU_HEAD_CHANNELS`); each head then narrows to 128 (keypoints:
             256) or the hidden width if smaller, then to its output.
+        colour_skip: the heads also read each point's own input features (its colour) beside
+            the fused 1792 (PVN3D: False), as PR-GCN's ``colour_skip``.
         texture: the RGB branch, default ``TextureEncoder(rgb_channels)``; any module with
             ``forward_at(rgb, choose) -> (B, N, rgb_channels)``.
 
@@ -494,6 +504,7 @@ class PVN3DNet(_PVN3DBody):
         sa_npoints: Sequence[int] = PVN3D_SA_NPOINTS,
         radius_scale: float = 1.0,
         head_channels: Sequence[int] = HEAD_CHANNELS,
+        colour_skip: bool = False,
         texture: nn.Module | None = None,
     ) -> None:
         super().__init__()
@@ -517,7 +528,8 @@ class PVN3DNet(_PVN3DBody):
         radii = tuple(tuple(r * self.radius_scale for r in level) for level in SA_RADII)
         self.pointnet2 = PointNet2MSG(point_feature_channels, npoints=sa_npoints, radii=radii)
         self.fusion = DenseFusionBlock(rgb_channels, self.pointnet2.out_channels)
-        width = self.fusion.out_channels
+        self.colour_skip = bool(colour_skip)
+        width = self.fusion.out_channels + (point_feature_channels if self.colour_skip else 0)
         narrow = lambda last: min(last, head_channels[1])  # noqa: E731
         self.seg_head = _shared_mlp_1d(
             (width, *head_channels, narrow(128), num_objects + 1), last_plain=True
@@ -558,6 +570,7 @@ class PVN3DWithMMFGCN(_PVN3DBody):
         self.texture = host.texture
         self.pointnet2 = host.pointnet2
         self.fusion = fusion
+        self.colour_skip = host.colour_skip
         self.seg_head = host.seg_head
         self.keypoint_head = host.keypoint_head
         self.centre_head = host.centre_head
@@ -654,6 +667,8 @@ def attach(
 
 
 CLASS_WEIGHTINGS = ("none", "balanced")
+"""The focal loss's per-class weightings (:func:`focal_loss`): PVN3D's ``"none"``, or
+``"balanced"`` (``1 / sqrt(share of the class)`` per point)."""
 
 
 def focal_loss(
@@ -1029,6 +1044,7 @@ class PVN3DPoseConfig:
     sa_npoints: tuple[int, ...] = CPU_SA_NPOINTS  # PointNet++ FPS centres; PVN3D_SA_NPOINTS on GPU
     radius_scale: float = CPU_RADIUS_SCALE  # PointNet++ ball radii x this; PVN3D (12,288 pts): 1
     head_channels: tuple[int, ...] = CPU_HEAD_CHANNELS  # heads' hidden widths; PVN3D: 1024, 512
+    colour_skip: bool = True  # the heads also read each point's colour (PVN3D: False)
     texture_pyramid_channels: int = 128  # the RGB branch's PSPNet widths (TextureEncoder's)
     texture_psp_channels: int = 256
     texture_up_channels: tuple[int, ...] = (128, 64)
@@ -1097,6 +1113,7 @@ class PVN3DPoseModel(nn.Module):
         sa_npoints: Sequence[int] = CPU_SA_NPOINTS,
         radius_scale: float = CPU_RADIUS_SCALE,
         head_channels: Sequence[int] = CPU_HEAD_CHANNELS,
+        colour_skip: bool = True,
         texture_pyramid_channels: int = 128,
         texture_psp_channels: int = 256,
         texture_up_channels: Sequence[int] = (128, 64),
@@ -1124,6 +1141,7 @@ class PVN3DPoseModel(nn.Module):
             sa_npoints=tuple(sa_npoints),
             radius_scale=radius_scale,
             head_channels=tuple(head_channels),
+            colour_skip=colour_skip,
             texture=TextureEncoder(
                 rgb_channels,
                 pyramid_channels=texture_pyramid_channels,

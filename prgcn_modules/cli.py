@@ -274,8 +274,9 @@ _STUDY_EPILOG = """studies (prgcn study --list shows each one's variants and the
 
 Each (variant, seed) is one engine training run in OUT/VARIANT/seed-S; rerunning the same
 command keeps finished runs and resumes an interrupted one from its last checkpoint. The table
-(OUT/table.md, OUT/table.json) gives mean +- sample std over seeds; a difference within the two
-spreads is a tie. See docs/studies.md."""
+(OUT/table.md, OUT/table.json) gives mean +- sample std over seeds; a difference within twice
+its standard error is a tie, and each comparison says what difference its seeds resolve. See
+docs/studies.md."""
 
 
 def _configure_study(parser: argparse.ArgumentParser) -> None:
@@ -297,17 +298,17 @@ def _configure_study(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--seeds",
-        default="0,1",
+        default="3",
         metavar="SEEDS",
-        help="a count (3: seeds 0,1,2) or the seeds (0,1,2); train.seed of each run",
+        help="a count (3, the default: seeds 0,1,2) or the seeds (0,4); train.seed of each run",
     )
     parser.add_argument(
         "--budget",
         type=float,
         default=None,
         metavar="SECONDS",
-        help="training seconds per (variant, seed) run (default 200: the whole "
-        "generalization study in about 60 min on 2 CPU cores)",
+        help="training seconds per (variant, seed) run (default 240: the whole "
+        "generalization study, 3 seeds, in about 85 min on 2 CPU cores)",
     )
     parser.add_argument(
         "--variants",

@@ -489,13 +489,19 @@ def _legacy_translation(config: RunConfig, weights: Mapping[str, Any]) -> RunCon
 
 # The PVN3D-style host's CPU sizing before it had these keys (2026-12-22): PVN3D's own widths
 # and radii, and the output stride 8 of its RGB branch.
-_PVN3D_LEGACY = {"radius_scale": 1.0, "head_channels": [1024, 512], "texture_output_stride": 8}
+_PVN3D_LEGACY = {
+    "radius_scale": 1.0,
+    "head_channels": [1024, 512],
+    "texture_output_stride": 8,
+    "colour_skip": False,
+}
 
 
 def _legacy_pvn3d(config: RunConfig, weights: Mapping[str, Any]) -> RunConfig:
-    """A PVN3D-style model saved before ``radius_scale``, ``head_channels`` and
-    ``texture_output_stride`` existed was built with PVN3D's values of them (1024-wide heads),
-    and loads with those (today's CPU defaults would not fit its weights)."""
+    """A PVN3D-style model saved before ``radius_scale``, ``head_channels``,
+    ``texture_output_stride`` and ``colour_skip`` existed was built with PVN3D's values of them
+    (1024-wide heads), and loads with those (today's CPU defaults would not fit its
+    weights)."""
     model = config.model
     head = weights.get("net.seg_head.0.weight") if isinstance(weights, Mapping) else None
     if (

@@ -5,15 +5,15 @@ narrower RGB branch, 1,024 scene points) trains for a fixed number of steps on t
 frames of 3 generated scenes (160 x 120, 3 objects each) and is scored on the same frames.
 
 Measured (2026-12-22, the 2-core machine, torch 2.13 CPU, nothing else running; 160 steps of
-2 frames, about 3 minutes with the evaluations in between): the segmentation finds 89 % of the
-18 instances (mask IoU 54 %); at 80 steps 44 % (IoU 26 %). The thresholds below are set with
+2 frames, about 2 minutes): the segmentation finds 94 % of the 18 instances (mask IoU 55 %;
+untrained: 0 %); without the colour skip 89 % (IoU 54 %). The thresholds below are set with
 margin under those values.
 
-What it does not reach: a pose better than the trivial baseline's (centroid of each instance's
-observed points, the training split's mean rotation). After 160 steps its ADD(-S) < 0.1 d is
-0 % (the baseline's: 0 %) and its ADD(-S) AUC 63 % against the baseline's 72 %, on its own
-training frames. Its keypoint and centre offsets (L1 0.09 and 0.066 m) stay at the level of a
-constant offset per frame (0.081 and 0.064 m on these frames): the voting heads have not
+What it does not reach: a pose clearly better than the trivial baseline's (centroid of each
+instance's observed points, the training split's mean rotation). After 160 steps its ADD(-S)
+< 0.1 d is 0 % (the baseline's: 0 %) and its ADD(-S) AUC 72.5 % against the baseline's 72.0 %,
+on its own training frames. Its keypoint and centre offsets (L1 0.087 and 0.070 m) stay at the
+level of a constant offset per frame (0.081 and 0.064 m on these frames): the voting heads have not
 learnt in these steps, which is why the PVN3D-style rows of ``prgcn study`` do not beat the
 baseline either (docs/studies.md). This test holds what is learnt today, the segmentation,
 and reports the pose metrics beside it.
@@ -37,9 +37,9 @@ from prgcn_modules.engine.evaluate import evaluate_scene_model
 STEPS = 160
 BATCH = 2
 N_SCENE = 1024
-#: the share of the instances whose object the segmentation must find (measured 0.89)
+#: the share of the instances whose object the segmentation must find (measured 0.94)
 FOUND_RATE = 0.75
-#: the segmentation's mean IoU over the instances (measured 0.54)
+#: the segmentation's mean IoU over the instances (measured 0.55)
 MASK_IOU = 0.35
 
 

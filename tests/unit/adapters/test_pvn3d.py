@@ -406,3 +406,29 @@ def test_balanced_focal_loss_by_hand():
     assert balanced.class_weighting == "balanced" and plain.class_weighting == "none"
     with pytest.raises(InputError, match="class_weighting"):
         focal_loss(logits, labels, class_weighting="inverse")
+
+
+def test_colour_skip_feeds_each_points_colour_to_the_heads():
+    torch.manual_seed(0)
+    texture = TextureEncoder(128, up_channels=(), psp_channels=32)
+    host = PVN3DNet(2, sa_npoints=(64, 32, 16, 8), colour_skip=True, texture=texture).eval()
+    plain = PVN3DNet(2, sa_npoints=(64, 32, 16, 8), texture=texture)
+    assert not plain.colour_skip  # PVN3D's own network reads the fused features only
+    assert host.seg_head[0].in_channels == FUSION_CHANNELS + 3
+    assert plain.seg_head[0].in_channels == FUSION_CHANNELS
+    g = torch.Generator().manual_seed(1)
+    rgb = torch.rand(1, 3, 24, 32, generator=g)
+    points = torch.randn(1, 96, 3, generator=g) * 0.05 + torch.tensor([0.0, 0.0, 0.7])
+    choose = torch.randperm(24 * 32, generator=g)[:96][None]
+    colours = torch.rand(1, 96, 3, generator=g)
+    out = host(rgb, points, choose, colours)
+    # the heads' first layer sees [fused, colour]: zeroing its colour columns removes the skip
+    with torch.no_grad():
+        for head in (host.seg_head, host.keypoint_head, host.centre_head):
+            head[0].weight[:, FUSION_CHANNELS:] = 0
+    shifted = host(rgb, points, choose, colours)
+    assert not torch.allclose(out.segmentation, shifted.segmentation)
+    host = PVN3DNet(2, sa_npoints=(64, 32, 16, 8), colour_skip=True, texture=texture)
+    attached = attach(host, mmfgcn={"k": 8}).eval()
+    assert attached.colour_skip
+    assert attached(rgb, points, choose, colours).segmentation.shape == (1, 96, 3)

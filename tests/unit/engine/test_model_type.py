@@ -247,11 +247,11 @@ def test_pvn3d_checkpoints_from_before_the_cpu_sizing_load_with_pvn3d_widths(tmp
     small = ["model.type=pvn3d", "model.texture_psp_channels=32", "model.texture_up_channels=[]"]
     old_cfg = config(
         *small, "model.head_channels=[1024,512]", "model.radius_scale=1.0",
-        "model.texture_output_stride=8",
+        "model.texture_output_stride=8", "model.colour_skip=false",
     )
     model = build_model(old_cfg, num_objects=2)
     data = config_to_dict(old_cfg)
-    for key in ("head_channels", "radius_scale", "texture_output_stride"):
+    for key in ("head_channels", "radius_scale", "texture_output_stride", "colour_skip"):
         del data["model"][key]  # as written before these keys existed
     state = {"model": model.state_dict(), "config": data, "objects": {"obj_ids": [1, 2]}}
     loaded, _, loaded_config = load_trained_model(save_checkpoint(tmp_path / "old.pt", state))
@@ -266,3 +266,4 @@ def test_pvn3d_checkpoints_from_before_the_cpu_sizing_load_with_pvn3d_widths(tmp
     loaded, _, loaded_config = load_trained_model(save_checkpoint(tmp_path / "new.pt", state))
     assert "head_channels" not in loaded_config.model
     assert loaded.net.head_channels == (256, 128) and loaded.net.radius_scale == 2.5
+    assert loaded.net.colour_skip  # the CPU default: each point's colour at the heads
