@@ -308,7 +308,7 @@ def _configure_study(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="SECONDS",
         help="training seconds per (variant, seed) run (default 240: the whole "
-        "generalization study, 3 seeds, in about 85 min on 2 CPU cores)",
+        "generalization study, 3 seeds, in about 80 min on 2 CPU cores)",
     )
     parser.add_argument(
         "--variants",

@@ -121,7 +121,7 @@ their column titles."""
 
 DEFAULT_BUDGET_S = 240.0
 """Training seconds per (variant, seed) by default: the six generalization variants x three
-seeds x (240 s + evaluation) fit in about 85 minutes on 2 CPU cores."""
+seeds x (240 s + evaluation) fit in about 80 minutes on 2 CPU cores."""
 DEFAULT_SEEDS = (0, 1, 2)
 """The seeds of a study by default (``--seeds 3``): three, so that the spread exists and the
 standard error of a difference is not the spread of a single pair."""
