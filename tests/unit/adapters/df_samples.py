@@ -7,7 +7,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from prgcn_modules.data.samples import CropBox, ObjectSample
+from prgcn_modules.data.samples import CropBox, ObjectSample, collate
 from prgcn_modules.ops import quaternion_to_matrix
 
 NUM_POINTS = 16
@@ -68,3 +68,26 @@ class TinySamples(Dataset):
 
     def __getitem__(self, index):
         return make_sample(index)
+
+
+def build(variant="densefusion", seed=0, *, real_texture=False, **options):
+    """A tiny DenseFusionPoseModel; ``real_texture``: the PSPNet-ResNet18 TextureEncoder (narrow
+    head) as ``cnn``, else a one-layer stand-in and a narrow PRN (fast enough for many tests)."""
+    from df_host import StandInPSP
+    from prgcn_modules.adapters.densefusion import DenseFusionPoseModel
+
+    torch.manual_seed(seed)
+    if real_texture:
+        return DenseFusionPoseModel(NUM_OBJECTS, NUM_POINTS, variant=variant, **{**TINY, **options})
+    return DenseFusionPoseModel(
+        NUM_OBJECTS,
+        NUM_POINTS,
+        variant=variant,
+        texture_encoder=StandInPSP(),
+        **{**TRAIN_TINY, **options},
+    )
+
+
+def batch_of(indices):
+    """The collated batch of the samples ``make_sample(i)`` for ``i`` in ``indices``."""
+    return collate([make_sample(i) for i in indices])

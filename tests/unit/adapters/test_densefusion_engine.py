@@ -7,8 +7,14 @@ import json
 
 import pytest
 import torch
-from df_host import StandInPSP
-from df_samples import NUM_OBJECTS, NUM_POINTS, TINY, TRAIN_TINY, TinySamples, make_sample
+from df_samples import (
+    NUM_OBJECTS,
+    NUM_POINTS,
+    TINY,
+    TinySamples,
+    batch_of,
+    build,
+)
 from prgcn_modules.adapters.densefusion import (
     VARIANTS,
     AdaptedDenseFusion,
@@ -23,25 +29,6 @@ from prgcn_modules.engine.config import load_config
 from prgcn_modules.engine.seeding import seed_everything
 from prgcn_modules.engine.train import Trainer
 from prgcn_modules.errors import ConfigError, InputError
-
-
-def build(variant, seed=0, *, real_texture=False, **options):
-    """A tiny model; ``real_texture``: the PSPNet-ResNet18 TextureEncoder (narrow head) as
-    ``cnn``, else a one-layer stand-in and a narrow PRN (fast enough for many tests)."""
-    torch.manual_seed(seed)
-    if real_texture:
-        return DenseFusionPoseModel(NUM_OBJECTS, NUM_POINTS, variant=variant, **{**TINY, **options})
-    return DenseFusionPoseModel(
-        NUM_OBJECTS,
-        NUM_POINTS,
-        variant=variant,
-        texture_encoder=StandInPSP(),
-        **{**TRAIN_TINY, **options},
-    )
-
-
-def batch_of(indices):
-    return collate([make_sample(i) for i in indices])
 
 
 @pytest.mark.parametrize("variant", VARIANTS)

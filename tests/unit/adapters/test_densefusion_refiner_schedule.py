@@ -9,8 +9,11 @@ import re
 
 import pytest
 import torch
-from df_host import StandInPSP
-from df_samples import NUM_OBJECTS, NUM_POINTS, TINY, TRAIN_TINY, TinySamples, make_sample
+from df_samples import (
+    TinySamples,
+    batch_of,
+    build,
+)
 from prgcn_modules.adapters.densefusion import DenseFusionPoseModel
 
 from prgcn_modules.data.samples import collate
@@ -21,23 +24,6 @@ from prgcn_modules.engine.train import Trainer, learning_rate_factor
 from prgcn_modules.errors import InputError
 
 SCHEDULE_KEYS = ("distance_ema", "distance_steps", "refining", "decayed")
-
-
-def build(variant="densefusion", seed=0, *, real_texture=False, **options):
-    torch.manual_seed(seed)
-    if real_texture:
-        return DenseFusionPoseModel(NUM_OBJECTS, NUM_POINTS, variant=variant, **{**TINY, **options})
-    return DenseFusionPoseModel(
-        NUM_OBJECTS,
-        NUM_POINTS,
-        variant=variant,
-        texture_encoder=StandInPSP(),
-        **{**TRAIN_TINY, **options},
-    )
-
-
-def batch_of(indices):
-    return collate([make_sample(i) for i in indices])
 
 
 def at_distance(output, batch, distance):
