@@ -1471,9 +1471,8 @@ class DenseFusionPoseModel(nn.Module):
         return out
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        for name, default in _SCHEDULE_STATE.items():
-            if prefix + name not in state_dict:
-                state_dict[prefix + name] = default()
+        for key, value in self.upgrade_state_dict({}, prefix).items():
+            state_dict.setdefault(key, value)  # the same defaults as upgrade_state_dict
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(

@@ -402,6 +402,7 @@ class _PVN3DBody(nn.Module):
     num_objects: int
     num_keypoints: int
     point_feature_channels: int
+    colour_skip: bool
 
     def _check_inputs(self, rgb, points, choose, point_features):
         points = check_points(points, "points")
@@ -453,7 +454,7 @@ class _PVN3DBody(nn.Module):
         rgb_emb = self.texture.forward_at(rgb, choose)  # (B, N, 128)
         cld_emb = self.pointnet2(points, point_features)  # (B, N, 128)
         fused = self.fusion(rgb_emb, cld_emb, points).transpose(1, 2)  # (B, 1792, N)
-        if getattr(self, "colour_skip", False):  # each point's own features beside the fusion
+        if self.colour_skip:  # each point's own features beside the fusion
             fused = torch.cat([fused, point_features.transpose(1, 2).to(fused.dtype)], dim=1)
         segmentation = self.seg_head(fused).transpose(1, 2)  # (B, N, O + 1)
         keypoints = self.keypoint_head(fused).view(B, self.num_keypoints, 3, N)
