@@ -83,11 +83,22 @@ from prgcn_modules.errors import (
     InputError,
     ShapeError,
 )
-from prgcn_modules.losses import POSE_FORMS, PoseLoss, PRNLoss, adversarial_losses, pose_loss
+from prgcn_modules.losses import (
+    _FORM_MATCHING,
+    POSE_FORMS,
+    PoseLoss,
+    PRNLoss,
+    adversarial_losses,
+    coordinate_loss,
+    pose_distances,
+    pose_loss,
+    vote_loss,
+)
 from prgcn_modules.losses import prn_loss as _prn_loss
-from prgcn_modules.nn.heads import select_best
+from prgcn_modules.nn.heads import CoordinateHead, select_best
 from prgcn_modules.nn.mmfgcn import MMFGCN, PointMLP
 from prgcn_modules.nn.prgcn import (
+    HEADS,
     _cast_floats,
     _check_crop_sizes,
     _full_precision,
@@ -99,7 +110,7 @@ from prgcn_modules.nn.texture import (
     features_per_crop_size,
     resized_crop_features,
 )
-from prgcn_modules.ops import quaternion_to_matrix
+from prgcn_modules.ops import matrix_to_quaternion, quaternion_to_matrix
 
 __all__ = [
     "DenseFusionFeat",
@@ -113,6 +124,7 @@ __all__ = [
     "HostSpec",
     "check_host",
     "gather_embedding",
+    "host_geometry",
     "attach",
     "AdaptedDenseFusion",
     "AdaptedOutput",
@@ -208,6 +220,16 @@ def _embed(cnn: nn.Module, img: torch.Tensor, choose: torch.Tensor) -> torch.Ten
     B, C = out_img.shape[:2]
     flat = out_img.reshape(B, C, -1)
     return torch.gather(flat, 2, choose[:, None, :].expand(B, C, choose.shape[1])).contiguous()
+
+
+def host_geometry(host: nn.Module, points: torch.Tensor) -> torch.Tensor:
+    """``points (B, N, 3)`` as the host's ``feat`` takes them, ``(B, 3, N)``: camera-frame
+    metres (DenseFusion), or centred on their mean and in units of ``host.xyz_scale`` metres
+    when the host sets one (a foreign host without the attribute: metres)."""
+    scale = getattr(host, "xyz_scale", None)
+    if scale is not None:
+        points = (points - points.mean(dim=1, keepdim=True)) / scale
+    return points.transpose(1, 2).contiguous()
 
 
 def _run_heads(host: nn.Module, features: torch.Tensor, obj: torch.Tensor):
@@ -339,6 +361,9 @@ class DenseFusionNet(nn.Module):
             :meth:`TextureEncoder.densefusion` (DenseFusion's PSPNet-ResNet18 head).
         texture_size: resize every crop to S × S for the ``cnn`` (one call per batch, a
             multiple of 8); None (DenseFusion): each crop as it is.
+        xyz_scale: None (DenseFusion): ``feat`` sees the raw points in camera-frame metres; a
+            length s: the points centred on their mean and divided by s (0.1: an object's
+            radius is about 1), as MMF-GCN sees them (:func:`host_geometry`).
 
     Attribute contract (what :func:`attach` reads): ``cnn``, ``feat`` (``conv1``, ``conv2``,
     ``e_conv1``, ``e_conv2``, ``conv5``, ``conv6``, ``ap1``), ``conv1_r`` … ``conv4_c``,
@@ -359,11 +384,19 @@ class DenseFusionNet(nn.Module):
         *,
         texture_encoder: nn.Module | None = None,
         texture_size: int | None = None,
+        xyz_scale: float | None = None,
     ) -> None:
         super().__init__()
-        if texture_size is not None and (
-            check_positive_int(texture_size, "texture_size") % 8 != 0
+        if xyz_scale is not None and (
+            isinstance(xyz_scale, bool)
+            or not isinstance(xyz_scale, (int, float))
+            or not (math.isfinite(xyz_scale) and xyz_scale > 0)
         ):
+            raise InputError(
+                f"xyz_scale must be a positive length in metres or None; got {xyz_scale!r}"
+            )
+        self.xyz_scale = None if xyz_scale is None else float(xyz_scale)
+        if texture_size is not None and (check_positive_int(texture_size, "texture_size") % 8 != 0):
             raise InputError(
                 f"texture_size must be a multiple of 8 (the encoder's stride); got {texture_size}"
             )
@@ -385,7 +418,8 @@ class DenseFusionNet(nn.Module):
         return self.num_obj
 
     def extra_repr(self) -> str:
-        return f"num_points={self.num_points}, num_objects={self.num_obj}"
+        scale = "" if self.xyz_scale is None else f", xyz_scale={self.xyz_scale}"
+        return f"num_points={self.num_points}, num_objects={self.num_obj}{scale}"
 
     def forward(
         self,
@@ -402,7 +436,7 @@ class DenseFusionNet(nn.Module):
         emb = gather_embedding(
             self.cnn, img, choose, crop_sizes, texture_size=self.texture_size
         ).to(points.dtype)  # (B, C, N)
-        features = self.feat(points.transpose(1, 2).contiguous(), emb)  # (B, 1408, N)
+        features = self.feat(host_geometry(self, points), emb)  # (B, 1408, N)
         pred_r, pred_t, pred_c = _run_heads(self, features, obj)
         return DenseFusionOutput(pred_r, pred_t, pred_c, emb.detach())
 
@@ -1013,7 +1047,7 @@ class AdaptedDenseFusion(nn.Module):
             if self.projection is not None:
                 fused = self.projection(fused)  # (B, N, F)
             return fused.transpose(1, 2)
-        features = self.host.feat(points.transpose(1, 2).contiguous(), emb)  # (B, F, N)
+        features = self.host.feat(host_geometry(self.host, points), emb)  # (B, F, N)
         if self.refined_code is not None:
             assert refined is not None
             features = features + self.refined_code(refined.fine, points)[:, :, None]
@@ -1143,6 +1177,10 @@ class DenseFusionPoseConfig:
     decay_margin: float = 0.016  # m: lr and w decay by decay_rate (once) below this distance
     decay_rate: float = 0.3  # DenseFusion's lr_rate and w_rate
     distance_momentum: float = 0.9  # EMA factor of the training batches' mean best distance
+    head: str = "hypotheses"  # DenseFusion's per-point poses; "coordinates": coordinates + fit
+    coordinate_weight: float = 1.0  # weight of the dense coordinate + vote loss (coordinates)
+    colour_skip: bool = False  # the pose head also sees each point's own pixel colour
+    xyz_scale: float | None = None  # None: feat sees camera-frame metres; s: centred, / s m
 
 
 class DenseFusionPoseOutput(NamedTuple):
@@ -1158,6 +1196,10 @@ class DenseFusionPoseOutput(NamedTuple):
       hypothesis before refinement
     - refinement: :class:`RefinerOutput`, or None when the refiner was not applied
       (``refine_iterations=0``, or its start condition not met yet)
+    - coordinates: ``(B, N, 3)`` object-frame coordinates per raw point with
+      ``head="coordinates"`` (the estimate is their rigid fit, repeated in
+      ``point_quaternions``; ``point_translations`` are the points' votes for the origin),
+      else None
     """
 
     rotation: torch.Tensor
@@ -1169,6 +1211,7 @@ class DenseFusionPoseOutput(NamedTuple):
     estimate_rotation: torch.Tensor
     estimate_translation: torch.Tensor
     refinement: RefinerOutput | None
+    coordinates: torch.Tensor | None = None
 
 
 class DenseFusionPoseLoss(NamedTuple):
@@ -1177,10 +1220,13 @@ class DenseFusionPoseLoss(NamedTuple):
     - total: what the generator's optimiser minimises
     - pose: ``estimator + refine``, everything but PRN's term (the engine's pose steps)
     - estimator: PoseNet's loss ``mean_i (e_i c_i − w log c_i)`` (``w · decay_rate`` once
-      decayed); without a gradient once the refiner has started (the estimator is frozen)
+      decayed); with ``head="coordinates"`` the fitted pose's distance plus
+      ``coordinate_weight`` × (the dense coordinate loss + the vote loss); without a gradient
+      once the refiner has started (the estimator is frozen)
     - refine: the refiner's mean distance over iterations (0 while the refiner is not applied)
     - prn, chamfer, adversarial: L_prn and its parts (0 without PRN)
-    - distance: mean e of the most confident hypothesis (metres, detached)
+    - distance: mean e of the most confident hypothesis (the fitted pose with
+      ``head="coordinates"``), metres, detached
     """
 
     total: torch.Tensor
@@ -1250,7 +1296,8 @@ class DenseFusionPoseModel(nn.Module):
         texture_psp_channels, texture_up_channels, texture_precision, num_refined, k,
         num_refined_samples, prn_latent_channels, prn_fc_channels, prn_code_channels,
         fused_channels, code_channels, lam, beta, mu, w, pose_form, refine_margin,
-        decay_margin, decay_rate, distance_momentum.
+        decay_margin, decay_rate, distance_momentum, head, coordinate_weight, colour_skip,
+        xyz_scale.
         texture_encoder: optional replacement of the PSPNet-ResNet18 ``cnn`` (any module
             ``(B, 3, H, W)`` in [0, 1] → ``(B, 32, H, W)``); not part of the config.
 
@@ -1286,8 +1333,16 @@ class DenseFusionPoseModel(nn.Module):
         config = DenseFusionPoseConfig(num_objects=num_objects, num_points=num_points, **options)
         check_choice(config.variant, "variant", VARIANTS)
         check_choice(config.pose_form, "pose_form", POSE_FORMS)
+        check_choice(config.head, "head", HEADS)
+        if not isinstance(config.colour_skip, bool):
+            raise InputError(f"colour_skip must be true or false; got {config.colour_skip!r}")
+        if config.colour_skip and config.head != "coordinates":
+            raise InputError(
+                "colour_skip needs head='coordinates' (DenseFusion's own heads take the host's "
+                "1408 feature channels only)"
+            )
         check_positive_int(config.refine_iterations, "refine_iterations", minimum=0)
-        for name in ("lam", "beta", "mu", "w"):
+        for name in ("lam", "beta", "mu", "w", "coordinate_weight"):
             if not float(getattr(config, name)) >= 0:
                 raise InputError(
                     f"{name} must be a non-negative loss weight; got {getattr(config, name)}"
@@ -1324,6 +1379,7 @@ class DenseFusionPoseModel(nn.Module):
             num_objects,
             texture_encoder=texture_encoder,
             texture_size=config.texture_size,
+            xyz_scale=config.xyz_scale,
         )
         use_prn = config.variant in ("densefusion+prn", "densefusion+both")
         use_mmfgcn = config.variant in ("densefusion+mmfgcn", "densefusion+both")
@@ -1365,6 +1421,15 @@ class DenseFusionPoseModel(nn.Module):
             )
         else:
             self.net = host
+        # head="coordinates": the host's per-point features (+ each point's colour) go to a
+        # dense coordinate head in place of the host's three pose heads, which stay unused
+        self.coordinate_head = (
+            CoordinateHead(
+                DenseFusionFeat.out_channels + (3 if config.colour_skip else 0), num_objects
+            )
+            if config.head == "coordinates"
+            else None
+        )
         self.refiner = (
             DenseFusionRefiner(num_points, num_objects, iterations=config.refine_iterations)
             if config.refine_iterations > 0
@@ -1431,9 +1496,10 @@ class DenseFusionPoseModel(nn.Module):
     def estimator_modules(self) -> list[nn.Module]:
         """The modules of the pose estimator (frozen once the refiner has started): the host
         and the adapter's modules, not PRN's discriminator."""
+        head = [] if self.coordinate_head is None else [self.coordinate_head]
         if isinstance(self.net, AdaptedDenseFusion):
-            return [self.net.host, *self.net.adapter_modules()]
-        return [self.net]
+            return [self.net.host, *self.net.adapter_modules(), *head]
+        return [self.net, *head]
 
     def _freeze_estimator(self) -> None:
         for module in self.estimator_modules():
@@ -1500,22 +1566,33 @@ class DenseFusionPoseModel(nn.Module):
         refining = self.refiner_started
         if refining and self.training:
             self._freeze_estimator()
+        coordinates = None
         with torch.no_grad() if refining else contextlib.nullcontext():  # frozen estimator
-            out = self.net(
-                rgb_crop, points, choose[:, None, :], obj_index[:, None], crop_sizes=crop_sizes
-            )
-            quaternions = F.normalize(out.pred_r, dim=-1)  # (B, N, 4)
-            translations = points + out.pred_t  # (B, N, 3), anchored at the raw points
-            confidence = out.pred_c[..., 0]  # (B, N)
-            best = select_best(quaternions, translations, confidence)
-        rotation, translation = best.rotation, best.translation
+            if self.coordinate_head is None:
+                out = self.net(
+                    rgb_crop, points, choose[:, None, :], obj_index[:, None], crop_sizes=crop_sizes
+                )
+                quaternions = F.normalize(out.pred_r, dim=-1)  # (B, N, 4)
+                translations = points + out.pred_t  # (B, N, 3), anchored at the raw points
+                confidence = out.pred_c[..., 0]  # (B, N)
+                best = select_best(quaternions, translations, confidence)
+                rows = torch.arange(points.shape[0], device=points.device)
+                estimate = best.rotation, best.translation, quaternions[rows, best.index]
+                emb, refined = out.emb, getattr(out, "refined", None)
+            else:
+                head, emb, refined = self._coordinate_estimate(
+                    rgb_crop, choose, points, obj_index, crop_sizes
+                )
+                quaternion = matrix_to_quaternion(head.rotation)  # (B, 4) the fit's
+                quaternions = quaternion[:, None].expand(*points.shape[:2], 4)
+                translations, confidence = head.votes, head.confidence
+                coordinates = head.coordinates
+                estimate = head.rotation, head.translation, quaternion
+        rotation, translation = estimate[0], estimate[1]
         refinement = None
         if refining:
             assert self.refiner is not None
-            rows = torch.arange(points.shape[0], device=points.device)
-            refinement = self.refiner(
-                points, out.emb, obj_index, quaternions[rows, best.index], translation
-            )
+            refinement = self.refiner(points, emb, obj_index, estimate[2], translation)
             rotation, translation = refinement.rotation, refinement.translation
         return DenseFusionPoseOutput(
             rotation,
@@ -1523,11 +1600,39 @@ class DenseFusionPoseModel(nn.Module):
             quaternions,
             translations,
             confidence,
-            getattr(out, "refined", None),
-            best.rotation,
-            best.translation,
+            refined,
+            estimate[0],
+            estimate[1],
             refinement,
+            coordinates,
         )
+
+    def _coordinate_estimate(self, rgb_crop, choose, points, obj_index, crop_sizes):
+        """``head="coordinates"``: the host's (or the wrapped host's) per-point features, with
+        each point's own pixel colour beside them under ``colour_skip``, through the
+        coordinate head → ``(CoordinateHeadOutput, emb (B, C, N) detached, refined or None)``."""
+        net = self.net
+        host = net.host if isinstance(net, AdaptedDenseFusion) else net
+        img, points, choose, obj, crop_sizes = _check_host_inputs(
+            host, rgb_crop, points, choose, obj_index, crop_sizes
+        )
+        size = getattr(host, "texture_size", None)
+        emb = gather_embedding(host.cnn, img, choose, crop_sizes, texture_size=size)
+        emb = emb.to(points.dtype)  # (B, C, N)
+        refined = None
+        if isinstance(net, AdaptedDenseFusion):
+            refined = net.prn(points) if net.prn is not None else None
+            features = net.features(points, emb, refined)  # (B, F, N)
+        else:
+            features = host.feat(host_geometry(host, points), emb)
+        features = features.transpose(1, 2)  # (B, N, F)
+        if self.config.colour_skip:  # the chosen pixels' own colours, centred
+            B, N = choose.shape
+            flat = img.reshape(B, 3, -1)
+            colour = flat.gather(2, choose[:, None, :].expand(B, 3, N)).transpose(1, 2)
+            features = torch.cat([features, colour.to(features.dtype) - 0.5], dim=-1)
+        assert self.coordinate_head is not None
+        return self.coordinate_head(features, points, obj), emb.detach(), refined
 
     # ------------------------------------------------------------------ losses
     def loss(self, output: DenseFusionPoseOutput, batch: Mapping[str, torch.Tensor]):
@@ -1550,17 +1655,23 @@ class DenseFusionPoseModel(nn.Module):
             refinement = _cast_floats(refinement, dtype)
         model_points, target = (batch[key].to(dtype) for key in ("model_points", "target"))
         with _full_precision(output.point_translations.device):
-            estimator = pose_loss(
-                output.point_quaternions,
-                output.point_translations,
-                output.confidence,
-                model_points,
-                target,
-                batch["symmetric"],
-                w=self.confidence_weight,
-                form=c.pose_form,
-            )
-            zero = estimator.loss.new_zeros(())
+            if self.coordinate_head is None:
+                estimator = pose_loss(
+                    output.point_quaternions,
+                    output.point_translations,
+                    output.confidence,
+                    model_points,
+                    target,
+                    batch["symmetric"],
+                    w=self.confidence_weight,
+                    form=c.pose_form,
+                )
+                estimator_loss, best_distance = estimator.loss, estimator.best_distance
+            else:
+                estimator_loss, best_distance = self._coordinate_loss(
+                    output, batch, model_points, target, dtype
+                )
+            zero = estimator_loss.new_zeros(())
             refine = zero
             if refinement is not None:
                 refine = DenseFusionRefiner.loss(
@@ -1572,21 +1683,47 @@ class DenseFusionPoseModel(nn.Module):
                     raise InputError("output.refined is None but this model has PRN")
                 prn = self.prn_loss(output.refined, batch)
                 prn_total, chamfer, adversarial = prn.loss, prn.chamfer, prn.adversarial
-            pose = estimator.loss + refine
+            pose = estimator_loss + refine
             total = pose + c.mu * prn_total
-        distance = estimator.best_distance.mean().detach()
+        distance = best_distance.mean().detach()
         if self.training:
             self._observe_distance(distance)  # the schedule moves for the next step
         return DenseFusionPoseLoss(
             total,
             pose,
-            estimator.loss,
+            estimator_loss,
             refine,
             prn_total,
             chamfer,
             adversarial,
             distance,
         )
+
+    def _coordinate_loss(self, output, batch, model_points, target, dtype):
+        """``head="coordinates"``: ``(the fitted pose's mean distance + coordinate_weight ×
+        (dense coordinate loss + vote loss), the fitted pose's distance (B,))``, the loss of
+        :class:`~prgcn_modules.nn.prgcn.PRGCN` with the same head."""
+        _check_batch(batch, ("points", "rotation", "translation"), "loss")
+        if output.coordinates is None:
+            raise InputError("output.coordinates is None but this model has head='coordinates'")
+        c = self.config
+        distances = pose_distances(
+            output.estimate_rotation.to(dtype),
+            output.estimate_translation.to(dtype),
+            model_points,
+            target,
+            batch["symmetric"],
+            matching=_FORM_MATCHING[c.pose_form],
+        )
+        truth_t = batch["translation"].to(dtype)
+        dense = coordinate_loss(
+            output.coordinates.to(dtype),
+            batch["points"].to(dtype),
+            batch["rotation"].to(dtype),
+            truth_t,
+            batch["symmetric"],
+        ) + vote_loss(output.point_translations.to(dtype), truth_t)
+        return distances.mean() + c.coordinate_weight * dense, distances
 
     def prn_loss(self, prn_output: PRNOutput, batch: Mapping[str, torch.Tensor]) -> PRNLoss:
         """L_prn of a refined cloud (``model.prn(points)`` or ``output.refined``) against
