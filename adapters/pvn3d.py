@@ -232,13 +232,20 @@ class SetAbstractionMSG(nn.Module):
     def extra_repr(self) -> str:
         return f"npoint={self.npoint}, radii={self.radii}, nsamples={self.nsamples}"
 
-    def forward(self, xyz: torch.Tensor, features: torch.Tensor | None):
+    def forward(
+        self,
+        xyz: torch.Tensor,
+        features: torch.Tensor | None,
+        unit: torch.Tensor | float = 1.0,
+    ):
+        """``unit``: the length (metres) in which the MLPs see the grouped ``xyz − centre``
+        (the balls stay in metres)."""
         idx = farthest_point_sample(xyz, self.npoint)  # (B, npoint)
         new_xyz = gather_points(xyz, idx)  # (B, npoint, 3)
         outputs = []
         for radius, nsample, mlp in zip(self.radii, self.nsamples, self.mlps, strict=True):
             ball = ball_query(new_xyz, xyz, radius, nsample).idx  # (B, npoint, nsample)
-            grouped = group_points(xyz, ball, centres=new_xyz, features=features)
+            grouped = group_points(xyz / unit, ball, centres=new_xyz / unit, features=features)
             grouped = grouped.permute(0, 3, 1, 2)  # (B, 3 + C, npoint, nsample)
             outputs.append(mlp(grouped).amax(dim=-1))  # (B, C', npoint)
         return new_xyz, torch.cat(outputs, dim=1).transpose(1, 2)
@@ -276,6 +283,9 @@ class PointNet2MSG(nn.Module):
         in_channels: C_in, per-point input features besides xyz (colours: 3).
         npoints: FPS centres per level (PVN3D :data:`PVN3D_SA_NPOINTS` for 12,288 points).
         radii, nsamples: per level, the two ball radii (metres) and sample counts.
+        unit: the length (metres) in which the set-abstraction MLPs see the grouped
+            coordinates ``xyz − centre`` (PVN3D: 1, metres). A saved buffer; a state dict saved
+            before it existed loads with 1.
 
     Shapes:
         - points: ``(B, N, 3)`` metres, ``N >= npoints[0]``; features: ``(B, N, C_in)``
@@ -289,8 +299,12 @@ class PointNet2MSG(nn.Module):
         npoints: Sequence[int] = PVN3D_SA_NPOINTS,
         radii: Sequence[Sequence[float]] = SA_RADII,
         nsamples: Sequence[Sequence[int]] = SA_NSAMPLES,
+        unit: float = 1.0,
     ) -> None:
         super().__init__()
+        if not (isinstance(unit, int | float) and unit > 0):
+            raise InputError(f"unit must be a positive length in metres; got {unit!r}")
+        self.register_buffer("unit", torch.tensor(float(unit)))
         if len(npoints) != 4 or len(radii) != 4 or len(nsamples) != 4:
             raise InputError("npoints, radii and nsamples must describe 4 levels each")
         self.npoints = tuple(int(n) for n in npoints)
@@ -323,10 +337,16 @@ class PointNet2MSG(nn.Module):
         )
         self.out_channels = 128
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Saved before the unit existed: those layers saw metres.
+        state_dict.setdefault(prefix + "unit", torch.tensor(1.0))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def forward(self, points: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
         xyz, feats = [points], [features]
+        unit = self.unit.to(points.dtype)
         for module in self.sa:
-            new_xyz, new_features = module(xyz[-1], feats[-1])
+            new_xyz, new_features = module(xyz[-1], feats[-1], unit)
             xyz.append(new_xyz)
             feats.append(new_features)
         for level in range(3, -1, -1):  # coarse to fine
@@ -358,11 +378,18 @@ class DenseFusionBlock(nn.Module):
         self.out_channels = rgb_channels + geometry_channels + 512 + 1024
 
     def forward(self, rgb_emb, cld_emb, points):
+        per_point, pooled = self.forward_parts(rgb_emb, cld_emb)
+        pooled = pooled[:, None].expand(-1, per_point.shape[1], -1)  # PVN3D's AvgPool1d(N)
+        return torch.cat([per_point, pooled], dim=-1)
+
+    def forward_parts(self, rgb_emb, cld_emb) -> tuple[torch.Tensor, torch.Tensor]:
+        """The output in two parts: the per-point ``(B, N, 768)`` and the frame's pooled
+        ``(B, 1024)``, which :meth:`forward` repeats at every point (a layer that reads the
+        1792 can take the pooled part once per frame)."""
         feat_1 = torch.cat([rgb_emb, cld_emb], dim=-1)  # (B, N, 256)
         feat_2 = torch.cat([F.relu(self.conv2_rgb(rgb_emb)), F.relu(self.conv2_cld(cld_emb))], -1)
         rgbd = F.relu(self.conv4(F.relu(self.conv3(feat_1))))  # (B, N, 1024)
-        pooled = rgbd.mean(dim=1, keepdim=True).expand_as(rgbd)  # PVN3D's AvgPool1d(N)
-        return torch.cat([feat_1, feat_2, pooled], dim=-1)
+        return torch.cat([feat_1, feat_2], dim=-1), rgbd.mean(dim=1)
 
 
 class MMFGCNFusion(nn.Module):
@@ -390,6 +417,33 @@ class MMFGCNFusion(nn.Module):
 # ---------------------------------------------------------------------------------------------
 
 
+def _run_head(
+    head: nn.Sequential, fused: torch.Tensor, pooled: torch.Tensor | None, split: int = 0
+) -> torch.Tensor:
+    """``head(cat([fused[:, :split], pooled repeated at every point, fused[:, split:]], 1))``,
+    computed without repeating ``pooled``: the first 1×1 convolution's pooled columns act
+    once per frame (the same value, a fraction of the cost).
+
+    Shapes: fused ``(B, split + E, N)`` (the DenseFusion block's per-point part, then ``E``
+    extra channels such as the colours); pooled ``(B, P)`` or None (then ``head(fused)``);
+    output ``(B, C', N)``.
+    """
+    if pooled is None:
+        return head(fused)
+    first = head[0]
+    weight = first.weight[..., 0]  # (C_out, split + P + E)
+    end = split + pooled.shape[1]
+    if weight.shape[1] != fused.shape[1] + pooled.shape[1]:
+        raise ShapeError(
+            f"the head's first layer reads {weight.shape[1]} channels; got {fused.shape[1]} "
+            f"per point and {pooled.shape[1]} pooled"
+        )
+    point_weight = torch.cat([weight[:, :split], weight[:, end:]], dim=1)[..., None]
+    frame = F.linear(pooled.to(weight.dtype), weight[:, split:end])  # (B, C_out)
+    out = F.conv1d(fused.to(weight.dtype), point_weight, first.bias) + frame[..., None]
+    return head[1:](out)
+
+
 class _PVN3DBody(nn.Module):
     """The forward pass shared by :class:`PVN3DNet` and :class:`PVN3DWithMMFGCN`."""
 
@@ -403,6 +457,11 @@ class _PVN3DBody(nn.Module):
     num_keypoints: int
     point_feature_channels: int
     colour_skip: bool
+    offset_unit: torch.Tensor
+
+    def heads(self) -> tuple[nn.Module, nn.Module, nn.Module]:
+        """The segmentation, keypoint and centre heads, in that order."""
+        return self.seg_head, self.keypoint_head, self.centre_head
 
     def _check_inputs(self, rgb, points, choose, point_features):
         points = check_points(points, "points")
@@ -453,17 +512,29 @@ class _PVN3DBody(nn.Module):
         B, N, _ = points.shape
         rgb_emb = self.texture.forward_at(rgb, choose)  # (B, N, 128)
         cld_emb = self.pointnet2(points, point_features)  # (B, N, 128)
-        fused = self.fusion(rgb_emb, cld_emb, points).transpose(1, 2)  # (B, 1792, N)
+        if isinstance(self.fusion, DenseFusionBlock):  # its pooled 1024 read once per frame
+            fused, pooled = self.fusion.forward_parts(rgb_emb, cld_emb)
+        else:
+            fused, pooled = self.fusion(rgb_emb, cld_emb, points), None
+        fused = fused.transpose(1, 2)  # (B, C, N)
         if self.colour_skip:  # each point's own features beside the fusion
             fused = torch.cat([fused, point_features.transpose(1, 2).to(fused.dtype)], dim=1)
-        segmentation = self.seg_head(fused).transpose(1, 2)  # (B, N, O + 1)
-        keypoints = self.keypoint_head(fused).view(B, self.num_keypoints, 3, N)
-        centre = self.centre_head(fused)  # (B, 3, N)
+        split = fused.shape[1] - (point_features.shape[-1] if self.colour_skip else 0)
+        heads = [_run_head(h, fused, pooled, split) for h in self.heads()]
+        segmentation = heads[0].transpose(1, 2)  # (B, N, O + 1)
+        keypoints = heads[1].view(B, self.num_keypoints, 3, N)
+        centre = heads[2]  # (B, 3, N)
+        unit = self.offset_unit.to(centre.dtype)
         return PVN3DOutput(
-            keypoint_offsets=keypoints.permute(0, 3, 1, 2),  # (B, N, K, 3)
+            keypoint_offsets=keypoints.permute(0, 3, 1, 2) * unit,  # (B, N, K, 3)
             segmentation=segmentation,
-            centre_offsets=centre.transpose(1, 2),
+            centre_offsets=centre.transpose(1, 2) * unit,
         )
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Saved before the unit existed: those heads predicted metres.
+        state_dict.setdefault(prefix + "offset_unit", torch.tensor(1.0))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward_batch(self, batch: Mapping[str, torch.Tensor]) -> PVN3DOutput:
         """:meth:`forward` on a :func:`~prgcn_modules.data.scene.collate_scenes` batch (the
@@ -491,6 +562,11 @@ class PVN3DNet(_PVN3DBody):
         zero_offset_init: the last layers of the keypoint and centre heads start at zero, so
             the first votes are the points themselves (PVN3D: False, PyTorch's default init,
             whose first offsets are about 2 m long where the targets are about 0.1 m).
+        point_unit: the length (metres) in which PointNet++'s set-abstraction MLPs see the
+            grouped coordinates ``xyz − centre`` (PVN3D: 1, metres; see :class:`PointNet2MSG`).
+        offset_unit: the length (metres) in which the keypoint and centre heads predict: their
+            outputs times ``offset_unit`` are the offsets in metres (PVN3D: 1). A saved buffer;
+            a state dict saved before it existed loads with 1.
         texture: the RGB branch, default ``TextureEncoder(rgb_channels)``; any module with
             ``forward_at(rgb, choose) -> (B, N, rgb_channels)``.
 
@@ -510,9 +586,15 @@ class PVN3DNet(_PVN3DBody):
         head_channels: Sequence[int] = HEAD_CHANNELS,
         colour_skip: bool = False,
         zero_offset_init: bool = False,
+        point_unit: float = 1.0,
+        offset_unit: float = 1.0,
         texture: nn.Module | None = None,
     ) -> None:
         super().__init__()
+        for name, value in (("offset_unit", offset_unit), ("point_unit", point_unit)):
+            if not (isinstance(value, int | float) and value > 0):
+                raise InputError(f"{name} must be a positive length in metres; got {value!r}")
+        self.register_buffer("offset_unit", torch.tensor(float(offset_unit)))
         if not (isinstance(radius_scale, int | float) and radius_scale > 0):
             raise InputError(f"radius_scale must be a positive number; got {radius_scale!r}")
         head_channels = tuple(head_channels)
@@ -531,7 +613,9 @@ class PVN3DNet(_PVN3DBody):
         self.radius_scale = float(radius_scale)
         self.head_channels = head_channels
         radii = tuple(tuple(r * self.radius_scale for r in level) for level in SA_RADII)
-        self.pointnet2 = PointNet2MSG(point_feature_channels, npoints=sa_npoints, radii=radii)
+        self.pointnet2 = PointNet2MSG(
+            point_feature_channels, npoints=sa_npoints, radii=radii, unit=point_unit
+        )
         self.fusion = DenseFusionBlock(rgb_channels, self.pointnet2.out_channels)
         self.colour_skip = bool(colour_skip)
         width = self.fusion.out_channels + (point_feature_channels if self.colour_skip else 0)
@@ -542,9 +626,7 @@ class PVN3DNet(_PVN3DBody):
         self.keypoint_head = _shared_mlp_1d(
             (width, *head_channels, narrow(256), 3 * num_keypoints), last_plain=True
         )
-        self.centre_head = _shared_mlp_1d(
-            (width, *head_channels, narrow(128), 3), last_plain=True
-        )
+        self.centre_head = _shared_mlp_1d((width, *head_channels, narrow(128), 3), last_plain=True)
         self.zero_offset_init = bool(zero_offset_init)
         if self.zero_offset_init:
             for head in (self.keypoint_head, self.centre_head):
@@ -581,6 +663,7 @@ class PVN3DWithMMFGCN(_PVN3DBody):
         self.pointnet2 = host.pointnet2
         self.fusion = fusion
         self.colour_skip = host.colour_skip
+        self.register_buffer("offset_unit", host.offset_unit.clone())
         self.seg_head = host.seg_head
         self.keypoint_head = host.keypoint_head
         self.centre_head = host.centre_head
@@ -1073,6 +1156,8 @@ class PVN3DPoseConfig:
     head_channels: tuple[int, ...] = CPU_HEAD_CHANNELS  # heads' hidden widths; PVN3D: 1024, 512
     colour_skip: bool = True  # the heads also read each point's colour (PVN3D: False)
     zero_offset_init: bool = True  # votes start at the points (PVN3D: default init, ~2 m off)
+    point_unit: float = 1.0  # PointNet++ sees grouped xyz in this length, metres; PVN3D: 1
+    offset_unit: float = 1.0  # the vote heads predict in this length, metres; PVN3D: 1
     texture_pyramid_channels: int = 128  # the RGB branch's PSPNet widths (TextureEncoder's)
     texture_psp_channels: int = 256
     texture_up_channels: tuple[int, ...] = (128, 64)
@@ -1143,6 +1228,8 @@ class PVN3DPoseModel(nn.Module):
         head_channels: Sequence[int] = CPU_HEAD_CHANNELS,
         colour_skip: bool = True,
         zero_offset_init: bool = True,
+        point_unit: float = 1.0,
+        offset_unit: float = 1.0,
         texture_pyramid_channels: int = 128,
         texture_psp_channels: int = 256,
         texture_up_channels: Sequence[int] = (128, 64),
@@ -1172,6 +1259,8 @@ class PVN3DPoseModel(nn.Module):
             head_channels=tuple(head_channels),
             colour_skip=colour_skip,
             zero_offset_init=zero_offset_init,
+            point_unit=point_unit,
+            offset_unit=offset_unit,
             texture=TextureEncoder(
                 rgb_channels,
                 pyramid_channels=texture_pyramid_channels,

@@ -15,6 +15,7 @@ from prgcn_modules.adapters.pvn3d import (
     FUSION_CHANNELS,
     SA_RADII,
     MMFGCNFusion,
+    PointNet2MSG,
     PVN3DLoss,
     PVN3DNet,
     PVN3DOutput,
@@ -317,9 +318,7 @@ def test_segment_frame_gives_one_class_per_pixel(scene):
     bop, _ = scene
     frame = bop.frames[0]
     host = _host(num_objects=len(bop.obj_ids))
-    masks = segment_frame(
-        host, bop.load_rgb(frame), bop.load_depth(frame), frame.K, n_scene=256
-    )
+    masks = segment_frame(host, bop.load_rgb(frame), bop.load_depth(frame), frame.K, n_scene=256)
     assert masks.shape == (len(bop.obj_ids), 120, 160) and masks.dtype == torch.bool
     assert masks.sum(0).le(1).all()
     assert not masks[:, torch.from_numpy(bop.load_depth(frame) == 0)].any()
@@ -452,3 +451,84 @@ def test_zero_offset_init_starts_every_vote_at_its_point():
     loss.backward()
     assert zeroed.keypoint_head[-1].weight.grad.abs().sum() > 0
     assert PVN3DPoseConfig(num_objects=3).zero_offset_init  # the engine's CPU default
+
+
+@pytest.mark.parametrize("colour_skip", [False, True])
+def test_heads_read_the_pooled_code_once_per_frame_with_the_same_result(colour_skip):
+    """The heads take the DenseFusion block's pooled 1024 once per frame: the same outputs as
+    the heads run on the whole 1792 (+ colours) repeated at every point, and the same
+    gradients."""
+    torch.manual_seed(0)
+    texture = TextureEncoder(128, up_channels=(), pyramid_channels=16, psp_channels=32)
+    host = PVN3DNet(3, sa_npoints=(32, 16, 8, 4), colour_skip=colour_skip, texture=texture)
+    host.eval()  # the RGB branch's dropout would differ between the two passes
+    rgb, points, choose, colours = _inputs(2)
+    out = host(rgb, points, choose, colours)
+    rgb_emb = host.texture.forward_at(rgb, choose)
+    fused = host.fusion(rgb_emb, host.pointnet2(points, colours), points).transpose(1, 2)
+    if colour_skip:
+        fused = torch.cat([fused, colours.transpose(1, 2)], dim=1)
+    torch.testing.assert_close(out.segmentation, host.seg_head(fused).transpose(1, 2))
+    torch.testing.assert_close(out.centre_offsets, host.centre_head(fused).transpose(1, 2))
+    kp = host.keypoint_head(fused).view(2, 8, 3, N).permute(0, 3, 1, 2)
+    torch.testing.assert_close(out.keypoint_offsets, kp)
+    first = host.seg_head[0].weight
+    grad = torch.autograd.grad(out.segmentation.square().sum(), first)[0]
+    expected = torch.autograd.grad(host.seg_head(fused).square().sum(), first)[0]
+    torch.testing.assert_close(grad, expected, atol=1e-5, rtol=1e-4)
+
+
+def test_point_unit_is_the_length_pointnet2_sees_its_coordinates_in():
+    """PointNet++ with ``unit`` u on points in metres computes what PointNet++ in metres
+    computes on the points divided by u (balls scaled alike): its MLPs see ``xyz − centre``
+    in units of u."""
+    torch.manual_seed(0)
+    radii = [(0.05, 0.1)] * 4
+    small = dict(npoints=(32, 16, 8, 4), nsamples=[(8, 8)] * 4)
+    metres = PointNet2MSG(3, radii=radii, **small)
+    tenths = PointNet2MSG(3, radii=radii, unit=0.1, **small)
+    tenths.load_state_dict(metres.state_dict() | {"unit": torch.tensor(0.1)})
+    metres.eval(), tenths.eval()
+    points = torch.rand(2, 64, 3) * 0.3
+    colours = torch.rand(2, 64, 3)
+    scaled = PointNet2MSG(3, radii=[(0.5, 1.0)] * 4, **small).eval()
+    scaled.load_state_dict(metres.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(tenths(points, colours), scaled(points / 0.1, colours))
+        assert not torch.allclose(tenths(points, colours), metres(points, colours))
+    assert float(PointNet2MSG(3).unit) == 1.0  # PVN3D's metres by default
+    # a state dict saved before the unit existed: those layers saw metres
+    old = {k: v for k, v in tenths.state_dict().items() if k != "unit"}
+    tenths.load_state_dict(old)
+    assert float(tenths.unit) == 1.0
+    with pytest.raises(InputError, match="unit must be a positive length"):
+        PointNet2MSG(3, unit=0.0)
+
+
+@pytest.mark.parametrize("variant", ["plain", "mmfgcn"])
+def test_offset_unit_is_the_length_the_vote_heads_predict_in(variant):
+    torch.manual_seed(0)
+    texture = TextureEncoder(128, up_channels=(), pyramid_channels=16, psp_channels=32)
+    metres = PVN3DNet(3, sa_npoints=(32, 16, 8, 4), texture=texture)
+    tenths = PVN3DNet(3, sa_npoints=(32, 16, 8, 4), offset_unit=0.1, texture=texture)
+    tenths.load_state_dict(metres.state_dict() | {"offset_unit": torch.tensor(0.1)})
+    assert float(metres.offset_unit) == 1.0  # PVN3D's metres by default
+    if variant == "mmfgcn":
+        torch.manual_seed(1)
+        metres = attach(metres, mmfgcn=SMALL_MMFGCN)
+        torch.manual_seed(1)
+        tenths = attach(tenths, mmfgcn=SMALL_MMFGCN)
+        assert float(tenths.offset_unit) == pytest.approx(0.1)
+    metres.eval(), tenths.eval()
+    inputs = _inputs(2)
+    with torch.no_grad():
+        a, b = metres(*inputs), tenths(*inputs)
+    torch.testing.assert_close(b.keypoint_offsets, 0.1 * a.keypoint_offsets)
+    torch.testing.assert_close(b.centre_offsets, 0.1 * a.centre_offsets)
+    torch.testing.assert_close(b.segmentation, a.segmentation)  # labels are not lengths
+    # a state dict saved before the unit existed: those heads predicted metres
+    old = {k: v for k, v in tenths.state_dict().items() if not k.endswith("offset_unit")}
+    tenths.load_state_dict(old)
+    assert float(tenths.offset_unit) == 1.0
+    with pytest.raises(InputError, match="offset_unit must be a positive length"):
+        PVN3DNet(3, offset_unit=-1.0, texture=texture)
