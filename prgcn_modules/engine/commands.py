@@ -232,7 +232,25 @@ def _configure_infer(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="FILE=OBJ",
-        help="an instance mask and its object (BOP id or name); repeat per instance",
+        help="an instance mask and its object (BOP id or name); repeat per instance. Without "
+        "any: a scene model (pvn3d) looks for every object it knows; an object model needs "
+        "--segmenter",
+    )
+    frame.add_argument(
+        "--segmenter",
+        type=Path,
+        default=None,
+        metavar="SEG",
+        help="an object model's masks from a trained pvn3d run folder or its model.pt (as "
+        "eval.masks=segmenter:PATH): one instance per object whose mask is big enough",
+    )
+    frame.add_argument(
+        "--min-mask-pixels",
+        type=int,
+        default=50,
+        metavar="N",
+        help="with --segmenter: an object whose predicted mask has fewer pixels is not found "
+        "(default 50)",
     )
     bop = parser.add_argument_group("or a BOP frame (masks from mask_visib, GT for errors)")
     bop.add_argument("--bop", type=Path, default=None, metavar="ROOT", help="BOP dataset folder")
@@ -249,9 +267,11 @@ def _configure_infer(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--draw",
-        choices=("points", "box", "both"),
+        choices=("outline", "points", "box", "both"),
         default="both",
-        help="what the overlay shows (default both)",
+        help="what the overlay shows beside the outlines (estimate in its colour, ground truth "
+        "in white): the posed model points, the 3D box, both, or only the outlines "
+        "(default both)",
     )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0, help="point-selection seed")
@@ -272,6 +292,11 @@ def _run_infer(args: argparse.Namespace) -> int:
     model_file = _resolve_model_file(args.checkpoint)
     check_writable_folder(args.output, what="--output folder")
     unusable: list[dict] = []
+    if args.segmenter is not None and args.bop is not None:
+        raise InputError(
+            "--segmenter applies to an --rgb/--depth/--camera frame; a --bop frame's masks are "
+            "its mask_visib"
+        )
     if args.bop is not None:
         if args.scene is None or args.image is None:
             raise InputError("--bop needs --scene and --image")
@@ -285,9 +310,10 @@ def _run_infer(args: argparse.Namespace) -> int:
             "im_id": args.image,
         }
     else:
-        if args.rgb is None or args.depth is None or args.camera is None or not args.mask:
+        if args.rgb is None or args.depth is None or args.camera is None:
             raise InputError(
-                "give --rgb, --depth, --camera and at least one --mask FILE=OBJ "
+                "give --rgb, --depth, --camera and at least one --mask FILE=OBJ, or "
+                "--segmenter SEG for an object model, or no mask for a scene model "
                 "(or --bop ROOT --scene S --image I)"
             )
         rgb = read_rgb(args.rgb)
@@ -295,7 +321,7 @@ def _run_infer(args: argparse.Namespace) -> int:
         scale = args.depth_scale if args.depth_scale is not None else camera.depth_scale
         depth = read_depth(args.depth, depth_scale=scale)
         K = camera.K
-        instances = []
+        instances = [] if args.mask else None
         for spec in args.mask:
             path, sep, obj = spec.rpartition("=")
             if not sep or not path or not obj:
@@ -311,6 +337,8 @@ def _run_infer(args: argparse.Namespace) -> int:
         depth=depth,
         K=K,
         instances=instances,
+        segmenter=args.segmenter,
+        min_mask_pixels=args.min_mask_pixels,
         device=args.device,
         draw=args.draw,
         seed=args.seed,
@@ -325,7 +353,10 @@ def _run_infer(args: argparse.Namespace) -> int:
         )
     for item in content["skipped"]:
         print(f"skipped obj {item['obj_id']} ({item['mask']}): {item['reason']}")
-    print(f"poses: {content['files']['poses']}; overlay: {content['files']['overlay']}")
+    print(
+        f"poses: {content['files']['poses']}; overlay: {content['files']['overlay']}"
+        + (f"; masks: {content['files']['masks']}" if "masks" in content["files"] else "")
+    )
     return 0
 
 
@@ -476,7 +507,8 @@ ENGINE_COMMANDS = (
     ),
     (
         "infer",
-        "estimate poses on one RGB-D frame with instance masks: JSON + overlay PNG",
+        "estimate poses on one RGB-D frame (masks given, a segmenter's, or a scene model's "
+        "own): JSON + overlay PNG",
         _configure_infer,
         _run_infer,
     ),

@@ -1176,8 +1176,11 @@ def keep_targets(dataset: Any, targets: Sequence[Any]) -> list[tuple[Any, Any]]:
     return unserved
 
 
-def load_segmenter(path: str | os.PathLike[str], *, device: torch.device | str = "cpu"):
-    """``(segment, obj_ids)`` of a trained scene model (``eval.masks: segmenter:PATH``).
+def load_segmenter(
+    path: str | os.PathLike[str], *, device: torch.device | str = "cpu", what: str = "eval.masks"
+):
+    """``(segment, obj_ids)`` of a trained scene model (``eval.masks: segmenter:PATH``, and
+    ``prgcn infer --segmenter``; ``what`` names the setting in the errors).
 
     ``path`` is a run folder (its ``model.pt``) or a model file of a model with a semantic
     head (``model.type`` ``pvn3d`` or ``pvn3d+mmfgcn``); ``segment(rgb, depth, K)`` runs
@@ -1195,13 +1198,13 @@ def load_segmenter(path: str | os.PathLike[str], *, device: torch.device | str =
     file = path / "model.pt" if path.is_dir() else path
     if not file.is_file():
         raise ConfigError(
-            f"eval.masks: segmenter {path} is neither a model file nor a run folder with "
+            f"{what}: segmenter {path} is neither a model file nor a run folder with "
             "model.pt; train one with `prgcn train --set model.type=pvn3d`"
         )
     model, state, config = load_trained_model(file, device=device)
     if not isinstance(model, PVN3DPoseModel):
         raise ConfigError(
-            f"eval.masks: segmenter {file} holds a {config.model.get('type', 'prgcn')!r} model, "
+            f"{what}: segmenter {file} holds a {config.model.get('type', 'prgcn')!r} model, "
             "which has no semantic head; give a pvn3d or pvn3d+mmfgcn run"
         )
     n_scene = config.data.n_scene

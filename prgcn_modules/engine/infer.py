@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from ..errors import DatasetError, InputError, ShapeError
-from ..io import atomic_open, atomic_write_text, check_writable_folder
+from ..io import atomic_write_text, check_writable_folder
 
 __all__ = [
     "InstanceMask",
@@ -53,6 +53,7 @@ __all__ = [
     "estimate_poses",
     "draw_overlay",
     "box_corners",
+    "segmenter_instances",
     "run_inference",
     "bop_frame_instances",
 ]
@@ -112,6 +113,9 @@ class PoseResult:
     source: str = ""
     add: float | None = None
     add_s: float | None = None
+    #: the instance's ground-truth pose when it carries one (drawn as an outline; not in JSON)
+    gt_rotation: np.ndarray | None = None
+    gt_translation: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -361,7 +365,7 @@ def estimate_poses(
     rgb: np.ndarray,
     depth: np.ndarray,
     K: np.ndarray,
-    instances: Sequence[InstanceMask],
+    instances: Sequence[InstanceMask] | None,
     *,
     num_points: int,
     device: torch.device | str = "cpu",
@@ -373,13 +377,14 @@ def estimate_poses(
 
     A scene model (``batch_kind = "scene"``, e.g. ``pvn3d``) ignores the masks: it runs once on
     the frame's scene cloud (``n_scene`` points, the run's ``data.n_scene``) and votes a pose
-    for each instance's object; an object it does not find is skipped (``not_found``).
+    for each instance's object — for every object of the checkpoint when ``instances`` is
+    None; an object it does not find is skipped (``not_found``).
 
     Args:
         model: a trained PRGCN (eval mode is set here).
         objects: the checkpoint's object list (:func:`prgcn_modules.engine.build.object_metadata`).
         rgb: (H, W, 3) uint8 RGB. depth: (H, W) float metres. K: (3, 3) pixels.
-        instances: the masks and object ids.
+        instances: the masks and object ids; None (a scene model only): look for every object.
         num_points: N of the model.
         seed: the point selection's generator seed (a pure function of it).
         n_scene: points of a scene model's cloud.
@@ -392,6 +397,12 @@ def estimate_poses(
     if batch_kind(model) == "scene":
         return _estimate_scene_poses(
             model, objects, rgb, depth, K, instances, n_scene=n_scene, device=device, seed=seed
+        )
+    if instances is None:
+        raise InputError(
+            f"instances is None, but a {type(model).__name__} is an object model: it needs "
+            "one mask per instance (--mask FILE=OBJ) or a segmenter that predicts them "
+            "(--segmenter SEG, run_inference(segmenter=...))"
         )
     points_by_object = objects["points"]
     samples, kept, skipped = [], [], []
@@ -458,6 +469,8 @@ def estimate_poses(
                 score=float(score[row]),
                 source=instance.source,
                 **errors,
+                gt_rotation=instance.rotation,
+                gt_translation=instance.translation,
             )
         )
     return results, skipped
@@ -485,13 +498,14 @@ def _estimate_scene_poses(
     rgb: np.ndarray,
     depth: np.ndarray,
     K: np.ndarray,
-    instances: Sequence[InstanceMask],
+    instances: Sequence[InstanceMask] | None,
     *,
     n_scene: int,
     device: torch.device | str = "cpu",
     seed: int = 0,
 ) -> tuple[list[PoseResult], list[dict[str, Any]]]:
-    """:func:`estimate_poses` for a scene model: one pass over the frame, a vote per object."""
+    """:func:`estimate_poses` for a scene model: one pass over the frame, a vote per object
+    (every object of the checkpoint when ``instances`` is None)."""
     from ..data.scene import scene_points
 
     if "keypoints" not in objects or "centres" not in objects:
@@ -499,6 +513,11 @@ def _estimate_scene_poses(
             "this scene model's checkpoint has no objects['keypoints'] / ['centres'] (the "
             "voting targets, saved by `prgcn train` of this version): retrain or re-export it"
         )
+    if instances is None:
+        instances = [
+            InstanceMask(np.zeros((0, 0), dtype=bool), int(obj_id), "scene model")
+            for obj_id in objects["obj_ids"]
+        ]
     indices = [_object_index(objects, instance.obj_id) for instance in instances]
     found = scene_points(rgb, depth, K, rng=np.random.default_rng(seed), n_scene=n_scene)
     reason = "too_few_points"
@@ -540,6 +559,8 @@ def _estimate_scene_poses(
                 score=float(poses.score[0, row]),
                 source=instance.source,
                 **_errors(instance, rotation, translation, objects["points"][index]),
+                gt_rotation=instance.rotation,
+                gt_translation=instance.translation,
             )
         )
     return results, skipped
@@ -570,19 +591,39 @@ def draw_overlay(
     *,
     mode: str = "both",
 ) -> np.ndarray:
-    """The image with each estimate's posed model points and/or 3D box (``mode``:
-    ``"points"``, ``"box"`` or ``"both"``). Returns (H, W, 3) uint8 RGB."""
-    if mode not in ("points", "box", "both"):
-        raise InputError(f"mode must be 'points', 'box' or 'both'; got {mode!r}")
+    """The image with each estimate's outline, and its posed model points and/or 3D box.
+
+    Every estimate's outline (the contour of its posed model's silhouette,
+    :func:`prgcn_modules.engine.pictures.pose_silhouette` from ``objects["points"]``) is drawn
+    in the instance's colour, and the ground truth's in white (:data:`~.pictures.TRUTH`) when
+    the result carries one (``gt_rotation``/``gt_translation``, a BOP frame's instance);
+    ``mode`` adds ``"points"`` (the posed model points), ``"box"`` (the posed 3D box),
+    ``"both"`` or ``"outline"`` (nothing more). A non-finite estimate is not drawn.
+    Returns (H, W, 3) uint8 RGB.
+    """
+    from .pictures import TRUTH, draw_outline, pose_silhouette
+
+    if mode not in ("points", "box", "both", "outline"):
+        raise InputError(f"mode must be 'outline', 'points', 'box' or 'both'; got {mode!r}")
     canvas = np.ascontiguousarray(rgb.copy())
     height, width = canvas.shape[:2]
     K = np.asarray(K, dtype=np.float64)
+    for result in results:  # the ground truths first: the estimates are drawn over them
+        if result.gt_rotation is None or result.gt_translation is None:
+            continue
+        index = _object_index(objects, result.obj_id)
+        truth = pose_silhouette(result.gt_rotation, result.gt_translation, K, (height, width),
+                                points=objects["points"][index].double().numpy())  # fmt: skip
+        draw_outline(canvas, truth, TRUTH, thickness=1)
     for number, result in enumerate(results):
         colour = _COLOURS[number % len(_COLOURS)]
         index = _object_index(objects, result.obj_id)
         R, t = np.asarray(result.rotation), np.asarray(result.translation)
         if not (np.isfinite(R).all() and np.isfinite(t).all()):
             continue
+        silhouette = pose_silhouette(R, t, K, (height, width),
+                                     points=objects["points"][index].double().numpy())  # fmt: skip
+        draw_outline(canvas, silhouette, colour, thickness=2)
         if mode in ("points", "both"):
             posed = objects["points"][index].double().numpy() @ R.T + t
             pixels, visible = _project(posed, K)
@@ -617,12 +658,68 @@ def draw_overlay(
     return canvas
 
 
-def _write_png(path: Path, rgb: np.ndarray) -> None:
-    ok, encoded = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
-        raise InputError(f"could not encode {path}")
-    with atomic_open(path, "wb") as handle:
-        handle.write(encoded.tobytes())
+def segmenter_instances(
+    segmenter: str | os.PathLike[str],
+    objects: Mapping[str, Any],
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    *,
+    min_mask_pixels: int = 50,
+    device: torch.device | str = "cpu",
+) -> tuple[list[InstanceMask], list[dict[str, Any]]]:
+    """One instance per object whose mask, predicted by a segmenter, is big enough.
+
+    ``segmenter`` is what ``eval.masks=segmenter:PATH`` takes — a trained ``pvn3d`` /
+    ``pvn3d+mmfgcn`` run folder or its ``model.pt``, loaded by
+    :func:`prgcn_modules.engine.evaluate.load_segmenter` — and must know exactly the objects
+    of the pose model (``objects["obj_ids"]``). Its semantic head labels the frame (one mask
+    per class, as PVN3D); an object whose mask has at least ``min_mask_pixels`` pixels becomes
+    an instance (``source`` ``"segmenter PATH"``), in the pose model's object order.
+
+    Returns:
+        (instances, not found: ``{"obj_id", "mask", "reason": "not_found", "pixels"}``).
+
+    Raises:
+        InputError: the segmenter's objects differ from the pose model's (both lists named),
+            or ``min_mask_pixels`` is not an integer >= 1.
+        ConfigError: ``segmenter`` holds no model, or one without a semantic head.
+    """
+    from .evaluate import load_segmenter
+
+    if (
+        isinstance(min_mask_pixels, bool)
+        or not isinstance(min_mask_pixels, int)
+        or min_mask_pixels < 1
+    ):
+        raise InputError(f"min_mask_pixels must be an integer >= 1; got {min_mask_pixels!r}")
+    segment, segmenter_ids = load_segmenter(segmenter, device=device, what="--segmenter")
+    pose_ids = [int(o) for o in objects["obj_ids"]]
+    lookup = {int(o): c for c, o in enumerate(segmenter_ids)}
+    if set(lookup) != set(pose_ids) or len(lookup) != len(segmenter_ids):
+        raise InputError(
+            f"--segmenter {segmenter} knows objects {sorted(int(o) for o in segmenter_ids)} but "
+            f"the pose model knows {sorted(pose_ids)}; give a segmenter trained on the pose "
+            "model's objects"
+        )
+    masks = segment(rgb, depth, K)
+    if tuple(masks.shape) != (len(segmenter_ids), *depth.shape):
+        raise ShapeError(
+            f"--segmenter {segmenter} gave masks of shape {tuple(masks.shape)}; expected "
+            f"{(len(segmenter_ids), *depth.shape)} (one per object, the frame's size)"
+        )
+    label = f"segmenter {segmenter}"
+    instances, not_found = [], []
+    for obj_id in pose_ids:
+        mask = masks[lookup[obj_id]].detach().cpu().numpy().astype(bool)
+        pixels = int(mask.sum())
+        if pixels >= min_mask_pixels:
+            instances.append(InstanceMask(mask, obj_id, label))
+        else:
+            not_found.append(
+                {"obj_id": obj_id, "mask": label, "reason": "not_found", "pixels": pixels}
+            )
+    return instances, not_found
 
 
 def run_inference(
@@ -632,7 +729,9 @@ def run_inference(
     rgb: np.ndarray,
     depth: np.ndarray,
     K: np.ndarray,
-    instances: Sequence[InstanceMask],
+    instances: Sequence[InstanceMask] | None = None,
+    segmenter: str | os.PathLike[str] | None = None,
+    min_mask_pixels: int = 50,
     device: str = "cpu",
     draw: str = "both",
     seed: int = 0,
@@ -641,7 +740,17 @@ def run_inference(
 ) -> dict[str, Any]:
     """Load the model, estimate every instance, write ``poses.json`` and ``overlay.png``.
 
+    The instances come from ``instances`` (a mask each), or, with ``instances=None``: for a
+    scene model, from the model itself (it looks for every object of its checkpoint); for an
+    object model, from ``segmenter`` (:func:`segmenter_instances`), whose masks are also
+    written, atomically, as ``masks/obj_<id>.png`` beside ``poses.json`` (each instance's
+    ``mask`` names its file). Objects looked for and not found are listed under ``skipped``
+    with the reason ``not_found``.
+
     Args:
+        instances: the instance masks, or None (see above).
+        segmenter: a trained ``pvn3d`` run folder or its ``model.pt`` (object models only).
+        min_mask_pixels: a segmenter's mask with fewer pixels is an object not found.
         skipped: instances already found unusable (``{"obj_id", "mask", "reason"}``, e.g.
             from :func:`bop_frame_instances`); listed under ``skipped`` with the others.
 
@@ -649,18 +758,24 @@ def run_inference(
         the JSON content (with ``"files"``: the paths written).
 
     Raises:
-        InputError: ``output_dir`` cannot be written (checked before the model is loaded).
+        InputError: ``output_dir`` cannot be written (checked before the model is loaded);
+            both ``instances`` and ``segmenter``; an object model with neither; a scene
+            model with a segmenter; a segmenter whose objects differ from the model's.
         ShapeError: rgb, depth and the masks differ in size.
     """
-    from .build import load_trained_model
+    from .build import batch_kind, load_trained_model
+    from .pictures import write_png
 
     check_writable_folder(output_dir, what="output folder")
-
+    if instances is not None and segmenter is not None:
+        raise InputError(
+            "give instance masks (--mask FILE=OBJ) or a segmenter (--segmenter SEG), not both"
+        )
     if rgb.shape[:2] != depth.shape[:2]:
         raise ShapeError(
             f"rgb {rgb.shape[:2]} and depth {depth.shape[:2]} must have the same height and width"
         )
-    for instance in instances:
+    for instance in instances or ():
         if instance.mask.shape != depth.shape:
             raise ShapeError(
                 f"mask {instance.source or instance.obj_id} has shape {instance.mask.shape}; "
@@ -668,6 +783,34 @@ def run_inference(
             )
     model, state, config = load_trained_model(checkpoint, device=device)
     objects = state["objects"]
+    kind = batch_kind(model)
+    model_type = config.model.get("type", "prgcn")
+    not_found: list[dict[str, Any]] = []
+    if kind == "scene" and segmenter is not None:
+        raise InputError(
+            f"--segmenter applies to object models; {checkpoint} holds a scene model "
+            f"({model_type!r}), which segments the frame itself: leave --segmenter out"
+        )
+    if kind != "scene" and instances is None:
+        if segmenter is None:
+            raise InputError(
+                f"{checkpoint} holds an object model ({model_type!r}), which needs the "
+                "objects' masks: give one per instance with --mask FILE=OBJ, or a segmenter "
+                "that predicts them with --segmenter SEG (a trained pvn3d run folder or its "
+                "model.pt, as eval.masks=segmenter:PATH)"
+            )
+        instances, not_found = segmenter_instances(
+            segmenter, objects, rgb, depth, K, min_mask_pixels=min_mask_pixels, device=device
+        )
+    out = Path(output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    mask_files: dict[int, Path] = {}
+    if segmenter is not None:
+        folder = out / "masks"
+        mask_files = {i.obj_id: folder / f"obj_{int(i.obj_id):06d}.png" for i in instances}
+        instances = [
+            InstanceMask(i.mask, i.obj_id, f"{i.source}: {mask_files[i.obj_id]}") for i in instances
+        ]
     results, unusable = estimate_poses(
         model,
         objects,
@@ -681,20 +824,25 @@ def run_inference(
         seed=seed,
         n_scene=config.data.n_scene,
     )
-    out = Path(output_dir)
-    out.mkdir(parents=True, exist_ok=True)
     files = {"poses": out / "poses.json", "overlay": out / "overlay.png"}
+    if segmenter is not None:
+        files["masks"] = out / "masks"
+        for stale in sorted(files["masks"].glob("obj_*.png")):
+            if stale not in mask_files.values():  # another frame's masks: not this one's
+                stale.unlink()
+        for instance in instances:
+            write_png(mask_files[instance.obj_id], instance.mask)
     content = {
         "checkpoint": str(checkpoint),
         "source": dict(source or {}),
         "K": np.asarray(K, dtype=float).tolist(),
         "convention": "p_cam = R @ p_obj + t; R row-major; t in metres; OpenCV camera frame",
         "instances": [r.to_dict() for r in results],
-        "skipped": [dict(item) for item in skipped] + unusable,
+        "skipped": [dict(item) for item in skipped] + unusable + not_found,
         "files": {k: str(v) for k, v in files.items()},
     }
     atomic_write_text(files["poses"], json.dumps(content, indent=2, default=_json_default) + "\n")
-    _write_png(files["overlay"], draw_overlay(rgb, K, results, objects, mode=draw))
+    write_png(files["overlay"], draw_overlay(rgb, K, results, objects, mode=draw))
     return content
 
 
