@@ -21,11 +21,15 @@ RUN = [
     "train.epochs=2",
     "train.batch_size=2",
     "train.prn_batch_size=4",
-    "train.max_steps_per_epoch=5",
+    "train.max_steps_per_epoch=3",
     "train.schedule.prn_epochs=1",
-    "train.checkpoint_every_steps=1",
     "train.keep_last=3",
 ]
+#: The killed run (and its resumption) checkpoints after every step, so that it can be killed
+#: mid-epoch; the uninterrupted run checkpoints at its epochs' ends only (each checkpoint of the
+#: real PR-GCN is about 0.2 GB to write and check), so the test also says that the per-step
+#: checkpoints leave the training as it was.
+EVERY_STEP = ("--set", "train.checkpoint_every_steps=1")
 
 
 def _train(data: Path, out: Path, *extra: str) -> list[str]:
@@ -52,9 +56,13 @@ def test_a_killed_run_resumed_ends_with_the_uninterrupted_weights(tmp_path):
 
     killed = tmp_path / "killed"
     process = subprocess.Popen(
-        _train(data, killed), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        _train(data, killed, *EVERY_STEP),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
     )
-    target = killed / "checkpoints" / "checkpoint-000000003.pt"  # step 3 of the 5 of epoch 1
+    target = killed / "checkpoints" / "checkpoint-000000002.pt"  # step 2 of the 3 of epoch 1
     deadline = time.monotonic() + 240
     while not target.exists() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -64,12 +72,16 @@ def test_a_killed_run_resumed_ends_with_the_uninterrupted_weights(tmp_path):
     assert not (killed / "model.pt").exists()
 
     resumed = subprocess.run(
-        _train(data, killed, "--resume"), env=env, capture_output=True, text=True, timeout=300
+        _train(data, killed, *EVERY_STEP, "--resume"),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     events = [json.loads(line) for line in (killed / "metrics.jsonl").read_text().splitlines()]
     resume = next(e for e in events if e["event"] == "resume")
-    assert 3 <= resume["global_step"] < 10
+    assert 2 <= resume["global_step"] < 6
     expected, got = _weights(straight / "model.pt"), _weights(killed / "model.pt")
     assert expected.keys() == got.keys()
     different = [key for key in expected if not torch.equal(expected[key], got[key])]
