@@ -179,7 +179,8 @@ class EvalConfig:
     threshold_fraction: float = 0.1  # ADD(-S) accuracy at this fraction of the diameter
     auc_max_threshold: float = 0.1  # ADD-S AUC upper limit in metres (YCB-Video: 0.1 m)
     adds_threshold: float = 0.02  # the "ADD-S < 2 cm" column, metres
-    plots: bool = True  # accuracy-vs-threshold PNG per object
+    plots: bool = True  # accuracy-vs-threshold PNG per object; false: no picture at all
+    contact_sheet: bool = True  # contact_sheet.png: 6 frames with GT and estimated outlines
     bop_csv: bool = True  # BOP19 results CSV
     masks: str = "gt"  # object crops from "gt" masks or "segmenter:PATH" (a pvn3d run's masks)
     bop19: bool = True  # also score AR_VSD, AR_MSSD, AR_MSPD and AR (docs/metrics.md)

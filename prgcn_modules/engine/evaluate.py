@@ -14,6 +14,10 @@ BOP toolkit's direction) against the batch's GT pose and model points, and keeps
   scores ADD and ADD-S on the vertices of ``models_eval/`` as the BOP toolkit does;
 - ``plots/accuracy_obj_<id>.png`` — ADD(-S) and ADD-S accuracy against the threshold, per object
   (matplotlib, Agg backend);
+- ``contact_sheet.png`` — a few frames (6, evenly spaced over the evaluated frames), each with
+  every ground truth's outline (white) and every estimate's (green: ADD(-S) < 0.1 d; red:
+  not), the object named (:func:`write_contact_sheet`, :mod:`prgcn_modules.engine.pictures`);
+  report.md links it;
 - ``<method>_<dataset>-<split>.csv`` — the estimates in the BOP19 results format
   (``scene_id,im_id,obj_id,score,R,t,time``; R row-major, 9 values, t in millimetres, both
   space-separated; time in seconds per image, the same for every estimate of an image: the
@@ -91,6 +95,8 @@ __all__ = [
     "write_bop_results",
     "read_bop_results",
     "plot_accuracy_curves",
+    "sheet_poses",
+    "write_contact_sheet",
     "compare_to_baseline",
     "compare_estimator",
     "PUBLISHED_MEAN_AUC",
@@ -598,6 +604,104 @@ def plot_accuracy_curves(
     return written
 
 
+def sheet_poses(
+    result: EvaluationResult, *, fraction: float | None = None
+) -> dict[tuple[int, int], list[Any]]:
+    """The estimates of ``result`` by frame, as :class:`~.pictures.SheetPose` (object, estimate,
+    ground truth, and whether ADD(-S) < ``fraction`` × diameter; default the report's
+    fraction). ``{(scene_id, im_id): [SheetPose, ...]}`` in the records' order.
+
+    Raises:
+        InputError: the result's records, estimates and ground truths differ in number.
+    """
+    from .pictures import SheetPose
+
+    if not len(result.records) == len(result.estimates) == len(result.truths):
+        raise InputError(
+            f"result has {len(result.records)} records, {len(result.estimates)} estimates and "
+            f"{len(result.truths)} ground truths; a contact sheet needs one of each per sample"
+        )
+    if fraction is None:
+        fraction = result.report.settings.fraction
+    frames: dict[tuple[int, int], list[Any]] = {}
+    for record, estimate, (gt_r, gt_t) in zip(
+        result.records, result.estimates, result.truths, strict=True
+    ):
+        error = record.add_s if record.symmetric else record.add
+        frames.setdefault((int(estimate.scene_id), int(estimate.im_id)), []).append(
+            SheetPose(
+                obj_id=int(record.obj_id),
+                name=record.name or f"obj {record.obj_id}",
+                rotation=np.asarray(estimate.rotation, dtype=np.float64),
+                translation=np.asarray(estimate.translation, dtype=np.float64),
+                gt_rotation=np.asarray(gt_r, dtype=np.float64),
+                gt_translation=np.asarray(gt_t, dtype=np.float64),
+                correct=bool(math.isfinite(error) and error < fraction * record.diameter),
+            )
+        )
+    return frames
+
+
+def write_contact_sheet(
+    result: EvaluationResult,
+    bop: Any,
+    path: str | os.PathLike[str],
+    *,
+    frames: int = 6,
+    columns: int = 3,
+    tile_width: int = 400,
+) -> Path:
+    """Draw ``frames`` of the evaluated frames (evenly spaced over them in (scene, image)
+    order, so the same evaluation always shows the same frames) into one PNG, atomically.
+
+    Each tile is a frame scaled to ``tile_width`` px with the outline of every ground truth
+    (white) and of every estimate (green: ADD(-S) < the report's fraction × diameter, red:
+    not), from the silhouettes of the dataset's meshes rendered at those poses
+    (:class:`~prgcn_modules.data.render.RayCastRenderer`), each object named; a miss (NaN
+    pose) has no estimate outline. Costs about one render of each object twice per tile.
+
+    Args:
+        result: an evaluation of ``bop``'s frames (:func:`evaluate_predictions`,
+            :func:`evaluate_scene_model`).
+        bop: the :class:`~prgcn_modules.data.bop.BopDataset` it ran on (frames, meshes).
+        path: the PNG to write.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        InputError: ``frames`` < 1, or a result frame that ``bop`` does not hold.
+    """
+    from ..data.render import RayCastRenderer
+    from .pictures import draw_sheet_frame, pick_frames, pose_silhouette, tile_images, write_png
+
+    by_frame = sheet_poses(result)
+    chosen = pick_frames(list(by_frame), frames)
+    lookup = {(int(f.scene_id), int(f.im_id)): f for f in bop.frames}
+    missing = [key for key in chosen if key not in lookup]
+    if missing:
+        raise InputError(f"the dataset {bop.root} holds no frame (scene, image) {missing[0]}")
+    obj_ids = sorted({p.obj_id for key in chosen for p in by_frame[key]})
+    renderer = RayCastRenderer({o: bop.models[o].mesh for o in obj_ids})
+
+    def silhouette(obj_id, rotation, translation, K, shape):
+        return pose_silhouette(rotation, translation, K, shape, renderer=renderer, obj_id=obj_id)
+
+    tiles = []
+    for key in chosen:
+        frame, poses = lookup[key], by_frame[key]
+        correct = sum(p.correct for p in poses)
+        caption = f"scene {key[0]} image {key[1]}: {correct}/{len(poses)} correct"
+        tiles.append(draw_sheet_frame(bop.load_rgb(frame), frame.K, poses, silhouette,
+                                      width=tile_width, caption=caption))  # fmt: skip
+    fraction = result.report.settings.fraction
+    header = (
+        f"{len(chosen)} of {len(by_frame)} frames. white: ground truth; green: ADD(-S) < "
+        f"{fraction:g} d; red: not"
+    )
+    return write_png(path, tile_images(tiles, columns=columns, header=header))
+
+
 def write_evaluation(
     result: EvaluationResult,
     folder: str | os.PathLike[str],
@@ -607,6 +711,8 @@ def write_evaluation(
     bop_csv: bool = True,
     preset: str | None = None,
     masks: str | None = None,
+    dataset: Any = None,
+    contact_sheet: bool = True,
 ) -> dict[str, Path]:
     """Write the report (md/csv/json), the plots, the BOP19 CSV and samples.jsonl (and, for a
     model with PRN, ``prn.md``/``prn.json``: :mod:`prgcn_modules.engine.refinement`; for a
@@ -621,10 +727,15 @@ def write_evaluation(
             adds them to ``comparison.md`` as a reference from another setting.
         masks: where the object masks came from (a line in report.md, ``"masks"`` in
             report.json), e.g. ground truth, which the BOP19 CSV's name also says.
+        dataset: the :class:`~prgcn_modules.data.bop.BopDataset` the result was measured on;
+            with it, ``plots`` and ``contact_sheet``, ``contact_sheet.png``
+            (:func:`write_contact_sheet`) is written and linked from report.md
+            (``"contact_sheet"`` in report.json). A sheet that cannot be drawn is a warning,
+            never a lost evaluation.
 
     Returns:
-        ``{"markdown", "csv", "json", "samples", "bop" (optional), "plots" (folder)}`` paths;
-        also stored in ``result.files``.
+        ``{"markdown", "csv", "json", "samples", "bop" (optional), "plots" (folder),
+        "contact_sheet" (optional)}`` paths; also stored in ``result.files``.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -688,8 +799,31 @@ def write_evaluation(
             max_threshold=result.report.settings.auc_max_threshold,
             fraction=result.report.settings.fraction,
         )
+    if plots and contact_sheet and dataset is not None:
+        sheet = folder / "contact_sheet.png"
+        try:
+            write_contact_sheet(result, dataset, sheet)
+        except Exception as error:  # a picture never costs the evaluation it illustrates
+            warnings.warn(f"no contact sheet: {type(error).__name__}: {error}", stacklevel=2)
+        else:
+            files["contact_sheet"] = sheet
+            _link_contact_sheet(files["markdown"], files["json"], sheet.name)
     result.files = files
     return files
+
+
+def _link_contact_sheet(markdown: Path, report_json: Path, name: str) -> None:
+    """Link the contact sheet from ``report.md`` and name it in ``report.json``
+    (``"contact_sheet"``), each rewritten atomically."""
+    text = markdown.read_text(encoding="utf-8").rstrip("\n")
+    text += (
+        f"\n\nContact sheet: [{name}]({name}) (white: ground truth; green: ADD(-S) correct; "
+        "red: not)."
+    )
+    atomic_write_text(markdown, text + "\n")
+    data = json.loads(report_json.read_text(encoding="utf-8"))
+    data["contact_sheet"] = name
+    atomic_write_text(report_json, json.dumps(data, indent=2) + "\n")
 
 
 def _annotate_report(
@@ -1465,6 +1599,8 @@ def run_evaluation(
             bop_csv=config.eval.bop_csv,
             preset=config.data.preset,
             masks=masks_label,
+            dataset=bop,
+            contact_sheet=config.eval.contact_sheet,
         )
         annotate_skips(  # every skip, with its reason, in report.md and report.json
             written["markdown"],

@@ -8,9 +8,12 @@ two sources:
 - a mesh, through :class:`prgcn_modules.data.render.RayCastRenderer` (exact; the evaluation's
   contact sheet, which has the dataset's meshes);
 - dense model points (the checkpoint's ``objects["points"]``, 500 surface samples per object),
-  projected to single pixels and closed with a disk of about 1.5 times their projected
-  spacing, so the gaps between samples fill and the silhouette keeps its concavities larger
-  than that (``prgcn infer``, whose checkpoint carries points, not meshes).
+  projected to single pixels and morphologically closed with a disk whose radius is the
+  samples' projected spacing (the median distance to the 5th nearest sample), so the gaps
+  between samples fill and holes and concavities larger than that stay open (``prgcn
+  infer``, whose checkpoint carries points, not meshes). Over the 298 instances in view of
+  the 40 real LM-O frames (scene 2, true poses) it overlaps the rendered mesh's silhouette at
+  a mean IoU of 0.935 (median 0.94; 2 below 0.8).
 
 A pose that is not finite, or whose rotation is not one, has an empty silhouette and no
 outline: a diverged estimate never stops a drawing.
@@ -72,14 +75,16 @@ def _check_shape(shape: Any) -> tuple[int, int]:
     return int(shape[0]), int(shape[1])
 
 
-def _point_spacing(points: np.ndarray) -> float:
-    """The median distance of a point to its nearest neighbour (object frame, metres)."""
+def _sample_spacing(points: np.ndarray) -> float:
+    """The median distance from a point to its 5th nearest neighbour (object frame, metres):
+    about 1.2 × the mean spacing of uniform surface samples, the gap a closing must bridge."""
     from scipy.spatial import cKDTree
 
-    if len(points) < 2:
+    k = min(5, len(points) - 1)
+    if k < 1:
         return 0.0
-    distances, _ = cKDTree(points).query(points, k=2)
-    return float(np.median(distances[:, 1]))
+    distances, _ = cKDTree(points).query(points, k=k + 1)
+    return float(np.median(distances[:, k]))
 
 
 def pose_silhouette(
@@ -140,8 +145,8 @@ def pose_silhouette(
     posed = posed[ahead]
     u = K[0, 0] * posed[:, 0] / posed[:, 2] + K[0, 2]
     v = K[1, 1] * posed[:, 1] / posed[:, 2] + K[1, 2]
-    spacing = _point_spacing(points) * max(K[0, 0], K[1, 1]) / float(np.median(posed[:, 2]))
-    radius = int(min(64, max(1, math.ceil(1.5 * spacing))))
+    spacing = _sample_spacing(points) * max(K[0, 0], K[1, 1]) / float(np.median(posed[:, 2]))
+    radius = int(min(64, max(1, math.ceil(spacing))))
     # rasterise on a canvas wider than the image by the closing's reach, so a silhouette cut
     # by the border closes as it would inside the image
     margin = 2 * radius + 1
@@ -187,18 +192,24 @@ def draw_outline(
 
 
 def draw_label(
-    canvas: np.ndarray, text: str, at: tuple[int, int], colour: tuple[int, int, int],
-    *, scale: float = 0.45,
-) -> np.ndarray:  # fmt: skip
-    """Write ``text`` at pixel ``at`` (its baseline's left end, clipped into the image) in
-    ``colour`` over a dark edge, so it reads on any background. Returns ``canvas``."""
+    canvas: np.ndarray,
+    text: str,
+    at: tuple[int, int],
+    colour: tuple[int, int, int],
+    *,
+    scale: float = 0.45,
+) -> np.ndarray:
+    """Write ``text`` at pixel ``at`` (its baseline's left end, moved into the image) in
+    ``colour`` on a dark box, so it reads on any background. Returns ``canvas``."""
     height, width = canvas.shape[:2]
-    (w, h), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-    x = int(min(max(at[0], 0), max(width - w, 0)))
-    y = int(min(max(at[1], h + 1), height - 2))
-    for stroke, ink in ((3, (0, 0, 0)), (1, tuple(int(c) for c in colour))):
-        cv2.putText(canvas, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, ink, stroke,
-                    cv2.LINE_AA)  # fmt: skip
+    (w, h), baseline = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    x = int(min(max(at[0], 1), max(width - w - 1, 1)))
+    y = int(min(max(at[1], h + 2), height - baseline - 1))
+    top, bottom = max(y - h - 2, 0), min(y + baseline, height - 1)
+    box = canvas[top : bottom + 1, max(x - 2, 0) : x + w + 2]
+    box[...] = (box.astype(np.uint16) * 3 // 10).astype(np.uint8)  # darkened, still seen through
+    cv2.putText(canvas, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale,
+                tuple(int(c) for c in colour), 1, cv2.LINE_AA)  # fmt: skip
     return canvas
 
 

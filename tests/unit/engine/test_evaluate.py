@@ -246,9 +246,7 @@ def test_a_densefusion_model_reports_its_estimator_beside_the_final_pose(
     assert result.estimator.to_dict() == result.report.to_dict()
     assert result.estimator_records == result.records
     files = write_evaluation(result, tmp_path / "eval", plots=False)
-    assert json.loads(files["estimator_json"].read_text()) == json.loads(
-        files["json"].read_text()
-    )
+    assert json.loads(files["estimator_json"].read_text()) == json.loads(files["json"].read_text())
     assert files["estimator_markdown"].name == "estimator.md"
     line = compare_estimator(result.report, result.estimator)
     assert line.startswith("estimator -> final pose: mean ADD(-S) <0.1d") and "(+0.0)" in line
@@ -290,3 +288,85 @@ def test_scene_rows_keep_only_the_bop19_targets():
     assert _scene_rows(batch, lookup) == [(0, 0, 0), (0, 1, 1), (0, 2, 1), (1, 0, 0)]
     targets = {(2, 7, 5): 1, (2, 8, 1): 1}  # one of the two 5s of image 7, the 1 of image 8
     assert _scene_rows(batch, lookup, targets) == [(0, 1, 1), (1, 0, 0)]
+
+
+def test_sheet_poses_say_which_estimates_pass_add_s():
+    from prgcn_modules.engine.evaluate import sheet_poses
+
+    offsets = torch.tensor([0.005, 0.02, 0.0, math.nan])  # diameter 0.1: passes below 0.01
+
+    def shifted(batch):
+        translation = batch["translation"] + torch.stack(
+            [offsets, torch.zeros(4), torch.zeros(4)], dim=1
+        )
+        return batch["rotation"], translation, torch.ones(4)
+
+    result = evaluate_predictions(shifted, [make_batch()], object_names={1: "ape", 5: "can"})
+    frames = sheet_poses(result)
+    assert list(frames) == [(2, 0), (2, 1)]  # by (scene, image), two estimates each
+    poses = [p for key in frames for p in frames[key]]
+    assert [p.correct for p in poses] == [True, False, True, False]
+    assert [p.name for p in poses] == ["ape", "ape", "can", "can"]
+    np.testing.assert_allclose(poses[0].gt_translation, make_batch()["translation"][0].numpy())
+    assert not np.isfinite(poses[3].translation).all()
+    assert [p.correct for key, ps in sheet_poses(result, fraction=0.3).items() for p in ps] == [
+        True, True, True, False]  # fmt: skip
+    result.truths.pop()
+    with pytest.raises(InputError, match="4 records, 4 estimates and 3 ground truths"):
+        sheet_poses(result)
+
+
+def test_every_report_gets_a_contact_sheet_linked_from_report_md(
+    tiny_dataset, tiny_model_file, tmp_path, recwarn
+):
+    import dataclasses
+
+    from prgcn_modules.data.bop import BopDataset
+    from prgcn_modules.engine.build import load_trained_model
+    from prgcn_modules.engine.config import config_to_dict, load_config
+    from prgcn_modules.engine.evaluate import run_evaluation, write_contact_sheet
+    from prgcn_modules.engine.pictures import CORRECT, WRONG
+
+    model, state, config = load_trained_model(tiny_model_file)
+    sets = ["eval.bop19=false", "eval.batch_size=4", "eval.bop_csv=false"]
+
+    def evaluate(folder, *more):
+        run = load_config(base=config_to_dict(config), overrides=[*sets, *more])
+        return run_evaluation(model=model, objects=state["objects"], config=run,
+                              dataset_root=tiny_dataset, output_dir=folder, missing_ok=False,
+                              print_fn=lambda _text: None)  # fmt: skip
+
+    result = evaluate(tmp_path / "eval")
+    sheet = tmp_path / "eval" / "contact_sheet.png"
+    image = cv2.imread(str(sheet))
+    assert image is not None and image.shape[1] == 3 * 400 + 4 * 4  # 3 frames side by side
+    assert result.files["contact_sheet"] == sheet
+    report = (tmp_path / "eval" / "report.md").read_text()
+    assert "[contact_sheet.png](contact_sheet.png)" in report
+    assert json.loads((tmp_path / "eval" / "report.json").read_text())["contact_sheet"] == (
+        "contact_sheet.png"
+    )
+    rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    assert not any(r.add < 0.01 for r in result.records)  # an untrained model: all red
+    assert (rgb == WRONG).all(axis=2).sum() > 100 and not (rgb == CORRECT).all(axis=2).any()
+    # the same frames with perfect estimates (one a miss): green, one red-free miss, no crash
+    bop = BopDataset(tiny_dataset, "test")
+    perfect = dataclasses.replace(
+        result,
+        records=[dataclasses.replace(r, add=0.0, add_s=0.0) for r in result.records],
+        estimates=[e._replace(rotation=R, translation=t)
+                   for e, (R, t) in zip(result.estimates, result.truths, strict=True)],
+    )  # fmt: skip
+    perfect.estimates[0] = perfect.estimates[0]._replace(rotation=np.full((3, 3), np.nan))
+    write_contact_sheet(perfect, bop, tmp_path / "perfect.png", frames=2)
+    rgb = cv2.cvtColor(cv2.imread(str(tmp_path / "perfect.png")), cv2.COLOR_BGR2RGB)
+    assert rgb.shape[1] == 2 * 400 + 3 * 4  # two frames asked for
+    assert (rgb == CORRECT).all(axis=2).sum() > 100 and not (rgb == WRONG).all(axis=2).any()
+    # off: eval.contact_sheet=false, or eval.plots=false (every picture, as the study sets)
+    evaluate(tmp_path / "off", "eval.contact_sheet=false")
+    assert not (tmp_path / "off" / "contact_sheet.png").exists()
+    assert "contact_sheet" not in (tmp_path / "off" / "report.md").read_text()
+    files = write_evaluation(perfect, tmp_path / "no-plots", plots=False, dataset=bop)
+    assert "contact_sheet" not in files
+    assert not (tmp_path / "no-plots" / "contact_sheet.png").exists()
+    assert not [w for w in recwarn if "contact sheet" in str(w.message)]
