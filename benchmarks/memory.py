@@ -3,6 +3,8 @@ object samples, and ``prgcn train`` over few and many epochs.
 
     python benchmarks/memory.py [--samples 300] [--epochs 2 10] [--dir D]
 
+With ``--dir D`` a rerun reuses the generated dataset in D and replaces the runs it made there.
+
 1. A small synthetic dataset is generated (2 test scenes of 8 frames, 4 objects, 160×120),
    and from it long splits: ``long_<n>`` holds copies of its test scenes (the JSON files
    copied, the images hard-linked) until the split has at least n object samples — a long
@@ -136,6 +138,14 @@ def measure(command: list[str]) -> dict[str, float]:
     }
 
 
+def fresh(folder: Path) -> Path:
+    """``folder`` emptied: this script's own run output from an earlier call with the same
+    ``--dir`` (``prgcn train`` and ``eval`` refuse a used folder)."""
+    if folder.exists():
+        shutil.rmtree(folder)
+    return folder
+
+
 def prgcn(*args: str) -> list[str]:
     return [sys.executable, "-m", "prgcn_modules.cli", *args]
 
@@ -165,7 +175,7 @@ def main() -> None:
         result = measure(
             prgcn(
                 "eval", str(model), "--data", str(root), "--split", split,
-                "--output", str(work / f"eval_{split}"), "--set", "eval.plots=false",
+                "--output", str(fresh(work / f"eval_{split}")), "--set", "eval.plots=false",
             )
         )  # fmt: skip
         report = json.loads((work / f"eval_{split}" / "report.json").read_text())
@@ -173,7 +183,7 @@ def main() -> None:
     for epochs in args.epochs:
         result = measure(
             prgcn(
-                "train", "--data", str(root), "--output", str(work / f"train_{epochs}"),
+                "train", "--data", str(root), "--output", str(fresh(work / f"train_{epochs}")),
                 *[f"--set={o}" for o in TINY_MODEL],
                 f"--set=train.epochs={epochs}",
                 f"--set=train.max_steps_per_epoch={args.steps_per_epoch}",

@@ -48,3 +48,15 @@ def test_the_peak_memory_of_an_evaluation_does_not_grow_with_its_length(tmp_path
         )  # fmt: skip
         peaks.append(result["peak_mib"])
     assert peaks[1] - peaks[0] <= GROWTH_LIMIT_MIB, peaks
+
+
+def test_a_rerun_with_the_same_work_folder_replaces_its_own_runs(tmp_path):
+    """``benchmarks/memory.py --dir D`` twice: the second call empties the run folders of the
+    first (``prgcn train``/``eval`` refuse a used folder) and keeps everything else."""
+    run = tmp_path / "eval_long_30"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "report.json").write_text("{}")
+    (tmp_path / "data").mkdir()
+    assert memory.fresh(run) == run and not run.exists()
+    assert (tmp_path / "data").is_dir()
+    assert memory.fresh(tmp_path / "never_made") == tmp_path / "never_made"
