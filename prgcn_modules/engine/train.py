@@ -61,7 +61,14 @@ from .checkpoint import (
 )
 from .config import RunConfig, config_to_dict
 from .data import LoadedBatch, ResumableSampler, SafeDataset, make_loader
-from .distributed import DistContext, all_reduce_sum, all_true, barrier, resolve_device
+from .distributed import (
+    DistContext,
+    all_reduce_sum,
+    all_true,
+    barrier,
+    broadcast_object,
+    resolve_device,
+)
 from .runlog import MetricsLog, Progress, TensorBoardSink, format_seconds, format_table
 from .seeding import capture_rng_state, restore_rng_state
 
@@ -1041,9 +1048,7 @@ def _validation(
     if not (root / config.data.eval_split).is_dir():
         return None
     bop = open_bop(root, config.data.eval_split, config.data)
-    dataset = open_sample_dataset(
-        bop, config.data, train=False, seed=config.train.seed, kind=kind
-    )
+    dataset = open_sample_dataset(bop, config.data, train=False, seed=config.train.seed, kind=kind)
     collate = sample_collate(kind)
     samples = []
     for index in range(len(dataset)):
@@ -1165,8 +1170,17 @@ def run_training(
     context = init_distributed(device=config.train.device)
     lock = None
     try:
+        refusal: BaseException | None = None
         if context.is_main:
-            lock = _claim_run_folder(config, resume=resume, fresh_folder=fresh_folder)
+            try:
+                lock = _claim_run_folder(config, resume=resume, fresh_folder=fresh_folder)
+            except Exception as error:  # the other ranks must hear it, not wait at a barrier
+                refusal = error
+        told = broadcast_object(None if refusal is None else str(refusal), context)
+        if refusal is not None:
+            raise refusal
+        if told is not None:
+            raise ConfigError(f"rank 0 refused the run folder, so this rank stops too: {told}")
         if config.train.num_threads:
             torch.set_num_threads(config.train.num_threads)
         talk = print_fn if context.is_main else (lambda _text: None)
