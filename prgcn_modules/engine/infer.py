@@ -1,21 +1,31 @@
-"""Inference on one RGB-D frame: instance masks in, poses (JSON) and an overlay image out.
+"""Inference on one RGB-D frame: poses (JSON) and an overlay image out.
 
-``prgcn infer`` takes an RGB image, a depth image, the intrinsics and one mask per object
-instance (``--mask FILE=OBJ``, the object given by BOP id or name) — or a frame of a BOP
-dataset (``--bop ROOT --scene S --image I``, masks and object ids from its ``mask_visib``) —
-and a trained model (``model.pt`` or a checkpoint: they carry the object list). For every
-instance it makes the object sample exactly as training does
+``prgcn infer`` takes an RGB image, a depth image, the intrinsics and a trained model
+(``model.pt`` or a checkpoint: they carry the object list), and the instances to estimate
+from one of:
+
+- one mask per object instance (``--mask FILE=OBJ``, the object given by BOP id or name), or a
+  frame of a BOP dataset (``--bop ROOT --scene S --image I``, masks and object ids from its
+  ``mask_visib``, ground truth for the errors);
+- no mask, for a scene model (``pvn3d``): it looks for every object of its checkpoint;
+- a segmenter, for an object model (``--segmenter SEG``, a trained ``pvn3d`` run, as
+  ``eval.masks=segmenter:PATH``): one instance per object whose predicted mask is big enough
+  (:func:`segmenter_instances`); the masks are written as ``masks/obj_<id>.png``.
+
+For every instance it makes the object sample exactly as training does
 (:func:`prgcn_modules.data.samples.make_object_sample`, no augmentation), runs the model on
 all instances in one batch — with each crop's valid size (``crop_sizes``), so an instance gets
 the pose it gets alone whatever the other instances' crops are — and keeps the most confident
 pose. Outputs:
 
 - ``poses.json`` — per instance: ``obj_id``, ``name``, ``R`` (3×3 row-major lists),
-  ``t`` (metres), ``score`` (confidence), and, for a BOP frame, the ground truth's ADD and
-  ADD-S errors (metres); instances that yield no sample are listed under ``skipped`` with
-  the reason;
-- ``overlay.png`` — the image with each object's posed model points and/or its posed 3D box
-  drawn (OpenCV), one colour per instance.
+  ``t`` (metres), ``score`` (confidence), ``mask`` (where its mask came from), and, for a BOP
+  frame, the ground truth's ADD and ADD-S errors (metres); instances that yield no sample,
+  and objects looked for and not found, are listed under ``skipped`` with the reason;
+- ``overlay.png`` — the image with each estimate's outline (the contour of its posed model's
+  silhouette, :mod:`prgcn_modules.engine.pictures`) in the instance's colour, the ground
+  truth's in white when the instance carries one, and the posed model points and/or 3D box
+  (OpenCV).
 
 Depth images: a 16-bit PNG or a ``.npy`` array whose values times ``depth_scale`` are
 millimetres (the BOP convention). The scale comes from ``--depth-scale``, else from the camera

@@ -251,3 +251,36 @@ def test_infer_reads_a_ycbv_style_depth_scale_from_the_camera_file(
     torch.testing.assert_close(points, truth, atol=1e-4, rtol=0)  # within 0.1 mm
     assert float(points[:, 2].median()) == pytest.approx(float(truth[:, 2].median()), abs=1e-4)
     assert (tmp_path / "out" / "poses.json").is_file()
+
+
+def test_the_overlay_outlines_the_estimate_in_its_colour_and_the_truth_in_white():
+    import trimesh
+
+    from prgcn_modules.data.meshes_io import sample_surface_points
+    from prgcn_modules.engine.pictures import TRUTH, pose_silhouette
+
+    cube = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    objects = {**_objects(), "points": torch.from_numpy(
+        np.asarray(sample_surface_points(cube, 1500, seed=np.random.default_rng(0)), np.float32)
+    )[None]}  # fmt: skip
+    rgb = np.zeros((120, 160, 3), dtype=np.uint8)
+    estimate = np.array([-0.03, -0.03, 0.5])
+    truth = np.array([0.03, 0.03, 0.5])
+    pose = PoseResult(3, "box", np.eye(3), estimate, 0.9, gt_rotation=np.eye(3),
+                      gt_translation=truth)  # fmt: skip
+    image = draw_overlay(rgb, K, [pose], objects, mode="outline")
+    colour = np.array([230, 25, 75])  # the first instance's colour
+    for where, ink in ((estimate, colour), (truth, np.array(TRUTH))):
+        mask = pose_silhouette(np.eye(3), where, K, (120, 160), points=objects["points"][0].numpy())
+        border = mask & ~(cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+        assert (image[border] == ink).all(axis=1).mean() > 0.9  # drawn on the silhouette's border
+        inside = cv2.erode(mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        # an outline, not a fill (the estimate's name and score are written at its centre)
+        assert inside.sum() > 50 and image[inside].any(axis=1).mean() < 0.15
+    alone = draw_overlay(rgb, K, [PoseResult(3, "box", np.eye(3), estimate, 0.9)], objects,
+                         mode="outline")  # fmt: skip
+    assert not (alone == np.array(TRUTH)).all(axis=2).any()  # no ground truth: no white
+    nan = PoseResult(3, "box", np.full((3, 3), np.nan), estimate, 0.9, gt_rotation=np.eye(3),
+                     gt_translation=truth)  # fmt: skip
+    drawn = draw_overlay(rgb, K, [nan], objects, mode="both")  # a diverged estimate: truth only
+    assert (drawn == np.array(TRUTH)).all(axis=2).any() and not (drawn == colour).all(axis=2).any()
