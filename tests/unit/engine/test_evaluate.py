@@ -320,6 +320,7 @@ def test_every_report_gets_a_contact_sheet_linked_from_report_md(
     tiny_dataset, tiny_model_file, tmp_path, recwarn
 ):
     import dataclasses
+    import types
 
     from prgcn_modules.data.bop import BopDataset
     from prgcn_modules.engine.build import load_trained_model
@@ -370,3 +371,13 @@ def test_every_report_gets_a_contact_sheet_linked_from_report_md(
     assert "contact_sheet" not in files
     assert not (tmp_path / "no-plots" / "contact_sheet.png").exists()
     assert not [w for w in recwarn if "contact sheet" in str(w.message)]
+    # a sheet that cannot be drawn (frames the dataset does not hold) is a warning, never a
+    # lost evaluation
+    other = types.SimpleNamespace(root="elsewhere", frames=[], models={})
+    with pytest.raises(InputError, match=r"elsewhere holds no frame \(scene, image\) \(0, 0\)"):
+        write_contact_sheet(perfect, other, tmp_path / "never.png")
+    with pytest.warns(UserWarning, match="no contact sheet: InputError: the dataset"):
+        files = write_evaluation(perfect, tmp_path / "wrong-data", dataset=other)
+    assert "contact_sheet" not in files and files["markdown"].is_file()
+    assert "contact_sheet" not in files["markdown"].read_text()
+    assert not (tmp_path / "never.png").exists()
