@@ -352,7 +352,8 @@ def _run_infer(args: argparse.Namespace) -> int:
             f"{item['name']} (id {item['obj_id']}): t = ({t}) m, score {item['score']:.3f}{extra}"
         )
     for item in content["skipped"]:
-        print(f"skipped obj {item['obj_id']} ({item['mask']}): {item['reason']}")
+        pixels = f" (mask of {item['pixels']} pixels)" if "pixels" in item else ""
+        print(f"skipped obj {item['obj_id']} ({item['mask']}): {item['reason']}{pixels}")
     print(
         f"poses: {content['files']['poses']}; overlay: {content['files']['overlay']}"
         + (f"; masks: {content['files']['masks']}" if "masks" in content["files"] else "")

@@ -81,6 +81,10 @@ def test_a_segmenter_of_the_true_masks_gives_the_poses_of_those_masks(
     assert prgcn(["infer", model, *frame, "--segmenter", "oracle-run",
                   "--output", str(tmp_path / "s")]) == 0, capsys.readouterr().err  # fmt: skip
     assert seen == [("oracle-run", "--segmenter")]
+    printed = capsys.readouterr().out
+    for o in set(obj_ids) - set(present):
+        pixels = int(masks[obj_ids.index(o)].sum())
+        assert f"obj {o} (segmenter oracle-run): not_found (mask of {pixels} pixels)" in printed
     by_mask = json.loads((tmp_path / "m" / "poses.json").read_text())
     by_segmenter = json.loads((tmp_path / "s" / "poses.json").read_text())
     assert [i["obj_id"] for i in by_segmenter["instances"]] == present
