@@ -15,7 +15,7 @@ from tiny_run import make_dataset  # noqa: E402
 from prgcn_modules.engine.study import STUDIES, Study, Variant, run_study  # noqa: E402
 from prgcn_modules.errors import ConfigError  # noqa: E402
 
-# Two steps of batch 2 per run, a checkpoint after every step, four evaluation samples.
+# Two steps of batch 2 per run, four evaluation samples.
 TINY_BASE = {
     "data": {"num_points": 100, "num_model_points": 50, "num_gt_points": 32},
     "train": {
@@ -27,11 +27,13 @@ TINY_BASE = {
         "progress": False,
         "log_every_steps": 1,
         "device": "cpu",
-        "checkpoint_every_steps": 1,
         "keep_last": 2,
     },
     "eval": {"max_samples": 4, "batch_size": 4, "plots": False, "bop_csv": False},
 }
+# The interrupted study also checkpoints after every step, so that it resumes mid-epoch (each
+# checkpoint of a real PR-GCN is about 0.2 GB to write and check: the other studies do not).
+EVERY_STEP_BASE = {**TINY_BASE, "train": {**TINY_BASE["train"], "checkpoint_every_steps": 1}}
 # The smallest parts each model's checks allow, scoped by model type (their keys differ).
 TINY_MODEL = [
     f"{model_type}:{setting}"
@@ -63,13 +65,13 @@ def dataset(tmp_path_factory) -> Path:
     return make_dataset(tmp_path_factory.mktemp("study-data") / "tiny")
 
 
-def _run(name, folder, dataset, **options):
+def _run(name, folder, dataset, base=TINY_BASE, **options):
     lines: list[str] = []
     result = run_study(
         name,
         study_dir=folder,
         dataset=dataset,
-        base=TINY_BASE,
+        base=base,
         overrides=TINY_MODEL,
         print_fn=lines.append,
         **{"seeds": 1, **options},
@@ -189,13 +191,18 @@ def test_interrupted_study_resumes_where_it_stopped(prn_loss, dataset, tmp_path)
             interrupted.append(True)
             raise Interrupted
 
+    def run():
+        return _run(
+            "prn-loss", folder, dataset, EVERY_STEP_BASE, variants=PRN_LOSS, on_step_end=interrupt
+        )
+
     with pytest.raises(Interrupted):
-        _run("prn-loss", folder, dataset, variants=PRN_LOSS, on_step_end=interrupt)
+        run()
     assert (folder / "no-prn" / "seed-0" / "study-result.json").is_file()
     assert not (folder / "prn-sr" / "seed-0" / "study-result.json").exists()
     finished = (folder / "no-prn" / "seed-0" / "model.pt").stat().st_mtime_ns
     steps.clear()
-    result, log = _run("prn-loss", folder, dataset, variants=PRN_LOSS, on_step_end=interrupt)
+    result, log = run()
     assert "interrupted (resumes)" in log and "resuming" in log
     assert result.trained == [("prn-sr", 0)]  # no-prn is not retrained
     assert (folder / "no-prn" / "seed-0" / "model.pt").stat().st_mtime_ns == finished
