@@ -18,6 +18,8 @@ Rows:
    unit, an image of another size than camera.json, a PNG beside a JPEG of one image, a JSON
    key written twice, an instance listed twice.
 6. Meshes × ``MESH_KINDS``.
+7. What ``prgcn infer`` reads: rgb, depth and mask files × ``IMAGE_KINDS``, ``.npy`` depths
+   (shapes × dtypes × values), camera strings and camera files (:func:`infer_inputs`).
 
 Outcomes (``tests/fuzz/mutations.py``): *refused* (the library's error, naming the file and
 the mutated key), *skipped* (more instances skipped than in the untouched dataset, each
@@ -45,13 +47,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "fuzz"))
 
 from mutations import (  # noqa: E402
+    CAMERA_FILES,
+    CAMERA_STRINGS,
+    DEPTH_ARRAY_DTYPES,
+    DEPTH_ARRAY_FILLS,
+    DEPTH_ARRAY_SHAPES,
     IMAGE_KINDS,
     JSON_FILES,
     MESH_KINDS,
     FieldMutation,
     check_invariants,
+    depth_array,
     field_paths,
     generate_fuzz_dataset,
+    infer_input_outcome,
     judge,
     kinds_for,
     must_refuse,
@@ -194,6 +203,48 @@ def cross_checks(root: Path) -> dict[str, tuple[str, bytes | None, dict[str, byt
     }
 
 
+INFER_ROW = "`prgcn infer` inputs (rgb, depth, mask × 12 kinds; .npy depths; cameras)"
+
+
+def infer_inputs(synth: Path, scratch: Path, count) -> None:
+    """Row 7: what ``prgcn infer`` reads before any model is loaded, each judged by
+    ``infer_input_outcome`` (refused naming the file or the camera string, or the documented
+    array): rgb, depth and mask files × ``IMAGE_KINDS``, every ``.npy`` depth of
+    ``DEPTH_ARRAY_*``, the camera strings (a valid one accepted, every other refused) and the
+    camera files (every one refused)."""
+    with tempfile.TemporaryDirectory(dir=scratch) as name:
+        folder = Path(name)
+        for reader, image in (("rgb", "rgb"), ("depth", "depth"), ("mask", "mask_visib")):
+            for kind in IMAGE_KINDS:
+                path = folder / f"{reader}_{kind}.png"
+                data = mutate_image(synth / IMAGES[image], kind)
+                if data is not None:
+                    path.write_bytes(data)
+                count(INFER_ROW, infer_input_outcome(reader, path, path.name), f"{reader} {kind}")
+        for shape in DEPTH_ARRAY_SHAPES:
+            for dtype in DEPTH_ARRAY_DTYPES:
+                for fill in DEPTH_ARRAY_FILLS:
+                    path = folder / f"depth_{len(list(folder.iterdir()))}.npy"
+                    with np.errstate(invalid="ignore"):
+                        np.save(path, depth_array(shape, dtype, fill))
+                    outcome = infer_input_outcome("depth", path, path.name)
+                    count(INFER_ROW, outcome, f"depth.npy {shape} {dtype} {fill}")
+        for text, valid in CAMERA_STRINGS:
+            outcome = infer_input_outcome("camera", text, "intrinsics")
+            if outcome == "accepted" and not valid or outcome == "refused" and valid:
+                outcome = "silent" if not valid else "raw"
+            count(INFER_ROW, outcome, f"camera {text!r}")
+        for number, content in enumerate(CAMERA_FILES):
+            path = folder / f"camera_{number}.json"
+            path.write_bytes(content.encode("utf-8", "surrogateescape"))
+            outcome = infer_input_outcome("camera", path, path.name)
+            count(
+                INFER_ROW,
+                "silent" if outcome == "accepted" else outcome,
+                f"camera file {content!r}",
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lmo", type=Path, default=ROOT.parent / "shared/data/bop/lmo")
@@ -256,6 +307,8 @@ def main() -> None:
         data = mutate_mesh(synth / relative, kind)
         outcome = judge_file(synth, relative, data, synth_base, {"refused"}, scratch)
         count("meshes (9 kinds)", outcome, kind)
+
+    infer_inputs(synth, scratch, count)
 
     print(f"\n{time.perf_counter() - started:.0f} s\n")
     print("| input | tried | refused, named | skipped, counted | accepted (valid, faithful) "

@@ -211,8 +211,10 @@ def read_depth(path: str | os.PathLike[str], *, depth_scale: float | None = None
         depth = array.astype(np.float32)
         if depth_scale is not None:
             depth = (array.astype(np.float64) * (depth_scale / 1000.0)).astype(np.float32)
-        if depth.ndim != 2:
-            raise DatasetError(f"depth array {path} must be (H, W); got shape {tuple(depth.shape)}")
+        if depth.ndim != 2 or depth.size == 0:
+            raise DatasetError(
+                f"depth array {path} must be (H, W) with H, W > 0; got shape {tuple(depth.shape)}"
+            )
         if not np.isfinite(depth).all():
             raise DatasetError(
                 f"depth array {path} holds NaN or infinite values; mark missing depth with 0"

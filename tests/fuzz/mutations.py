@@ -647,3 +647,84 @@ def generate_fuzz_dataset(path):
         test_scenes=1,
         progress=False,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# the inputs of `prgcn infer`: files and strings read before any model is loaded
+
+
+def infer_input_outcome(reader: str, value: Any, name: str) -> str:
+    """What ``prgcn infer``'s reader ``reader`` (``rgb``, ``depth``, ``mask`` or ``camera``)
+    made of ``value`` (a path, or a camera string): ``refused`` (the library's error naming
+    ``name``), ``accepted`` (the documented array: uint8 (H, W, 3) RGB, float32 (H, W) finite
+    non-negative metres, bool (H, W) mask, or a (3, 3) K with finite positive focal lengths),
+    ``silent`` (anything else returned), ``unnamed`` (refused without naming it) or ``raw``
+    (another exception)."""
+    from prgcn_modules.engine.infer import read_depth, read_intrinsics, read_mask, read_rgb
+
+    readers = {"rgb": read_rgb, "depth": read_depth, "mask": read_mask, "camera": read_intrinsics}
+    try:
+        with np.errstate(invalid="ignore"):
+            array = readers[reader](str(value) if reader == "camera" else value)
+    except PrgcnError as error:
+        return "refused" if name in str(error) else "unnamed"
+    except Exception:  # noqa: BLE001 - a raw exception is an outcome here
+        return "raw"
+    array = np.asarray(array)
+    if reader == "rgb":
+        ok = array.dtype == np.uint8 and array.ndim == 3 and array.shape[2] == 3
+    elif reader == "depth":
+        ok = array.dtype == np.float32 and array.ndim == 2 and array.size > 0
+        ok = ok and bool(np.isfinite(array).all() and (array >= 0).all())
+    elif reader == "mask":
+        ok = array.dtype == np.bool_ and array.ndim == 2
+    else:
+        ok = array.shape == (3, 3) and bool(np.isfinite(array).all())
+        ok = ok and array[0, 0] > 0 and array[1, 1] > 0 and array[2].tolist() == [0, 0, 1]
+    return "accepted" if ok else "silent"
+
+
+#: Camera strings and camera-file contents for ``--camera``: (text, valid).
+CAMERA_STRINGS = (
+    ("572.4,573.5,325.2,242.0", True),
+    ("572.4, 573.5, 325.2, 242.0", True),
+    ("1e-3,1e-3,0,0", True),
+    ("0,573.5,325.2,242.0", False),
+    ("-572.4,573.5,325.2,242.0", False),
+    ("572.4,0,325.2,242.0", False),
+    ("nan,573.5,325.2,242.0", False),
+    ("572.4,inf,325.2,242.0", False),
+    ("572.4,573.5,nan,242.0", False),
+    ("572.4,573.5,325.2", False),
+    ("572.4,573.5,325.2,242.0,1", False),
+    ("572.4;573.5;325.2;242.0", False),
+    ("", False),
+    ("x,573.5,325.2,242.0", False),
+    ("1e400,573.5,325.2,242.0", False),
+)
+CAMERA_FILES = (
+    "{",
+    "[]",
+    '{"fx": 1, "fy": 1, "cx": 1}',
+    '{"fx": "500", "fy": 1, "cx": 1, "cy": 1}',
+    '{"fx": 0, "fy": 1, "cx": 1, "cy": 1}',
+    '{"fx": 500, "fy": -1, "cx": 1, "cy": 1}',
+    '{"fx": NaN, "fy": 1, "cx": 1, "cy": 1}',
+    '{"fx": 500, "fy": 500, "cx": Infinity, "cy": 1}',
+    '{"fx": true, "fy": 1, "cx": 1, "cy": 1}',
+    "\udcff",
+)
+"""Each must be refused naming the file."""
+
+DEPTH_ARRAY_SHAPES = ((4, 5), (3,), (2, 3, 4), (0, 4))
+DEPTH_ARRAY_DTYPES = ("float32", "float64", "int16", "uint16", "bool", "complex64")
+DEPTH_ARRAY_FILLS = (0.0, 0.5, -1.0, float("nan"), float("inf"), 1e30)
+
+
+def depth_array(shape: tuple[int, ...], dtype: str, fill: float) -> np.ndarray:
+    """A ``.npy`` depth candidate: ``shape`` filled with ``fill`` cast to ``dtype``."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # NaN or inf cast to an integer dtype
+        return np.full(shape, fill).astype(dtype)

@@ -8,17 +8,26 @@ from __future__ import annotations
 import json
 import math
 import re
-import warnings
 
 import cv2
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
-from mutations import IMAGE_KINDS, mutate_image
+from mutations import (
+    CAMERA_FILES,
+    CAMERA_STRINGS,
+    DEPTH_ARRAY_DTYPES,
+    DEPTH_ARRAY_FILLS,
+    DEPTH_ARRAY_SHAPES,
+    IMAGE_KINDS,
+    depth_array,
+    infer_input_outcome,
+    mutate_image,
+)
 
 from prgcn_modules.cli import main
-from prgcn_modules.engine.infer import read_depth, read_intrinsics, read_mask, read_rgb
+from prgcn_modules.engine.infer import read_depth, read_intrinsics
 from prgcn_modules.errors import DatasetError, InputError, PrgcnError
 
 DEPTH = "test/000000/depth/000000.png"
@@ -61,21 +70,7 @@ def test_camera_strings(parts, separator):
     assert K[2].tolist() == [0.0, 0.0, 1.0]
 
 
-@pytest.mark.parametrize(
-    "content",
-    [
-        "{",
-        "[]",
-        '{"fx": 1, "fy": 1, "cx": 1}',
-        '{"fx": "500", "fy": 1, "cx": 1, "cy": 1}',
-        '{"fx": 0, "fy": 1, "cx": 1, "cy": 1}',
-        '{"fx": 500, "fy": -1, "cx": 1, "cy": 1}',
-        '{"fx": NaN, "fy": 1, "cx": 1, "cy": 1}',
-        '{"fx": 500, "fy": 500, "cx": Infinity, "cy": 1}',
-        '{"fx": true, "fy": 1, "cx": 1, "cy": 1}',
-        "\udcff",
-    ],
-)
+@pytest.mark.parametrize("content", CAMERA_FILES)
 def test_camera_files(tmp_path, content):
     path = tmp_path / "camera.json"
     path.write_bytes(content.encode("utf-8", "surrogateescape"))
@@ -83,19 +78,16 @@ def test_camera_files(tmp_path, content):
         read_intrinsics(str(path))
 
 
-def _filled(shape, dtype, fill):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # NaN or inf cast to an integer dtype
-        return np.full(shape, fill).astype(dtype)
+@pytest.mark.parametrize(("text", "valid"), CAMERA_STRINGS)
+def test_listed_camera_strings(text, valid):
+    assert infer_input_outcome("camera", text, "intrinsics") == ("accepted" if valid else "refused")
 
 
-depth_arrays = st.one_of(
-    st.builds(
-        _filled,
-        st.sampled_from([(4, 5), (3,), (2, 3, 4), (0, 4)]),
-        st.sampled_from(["float32", "float64", "int16", "uint16", "bool", "complex64"]),
-        st.sampled_from([0.0, 0.5, -1.0, float("nan"), float("inf"), 1e30]),
-    ),
+depth_arrays = st.builds(
+    depth_array,
+    st.sampled_from(DEPTH_ARRAY_SHAPES),
+    st.sampled_from(DEPTH_ARRAY_DTYPES),
+    st.sampled_from(DEPTH_ARRAY_FILLS),
 )
 
 
@@ -107,13 +99,7 @@ def test_depth_arrays(tmp_path_factory, array):
     path = tmp_path_factory.mktemp("npy") / "depth.npy"
     with np.errstate(invalid="ignore"):
         np.save(path, array)
-    try:
-        depth = read_depth(path)
-    except DatasetError as error:
-        assert "depth.npy" in str(error)
-        return
-    assert depth.dtype == np.float32 and depth.ndim == 2
-    assert np.isfinite(depth).all() and (depth >= 0).all()
+    assert infer_input_outcome("depth", path, "depth.npy") in ("refused", "accepted")
 
 
 def test_depth_npy_that_is_not_an_array(tmp_path):
@@ -133,25 +119,13 @@ def test_depth_scale_must_be_positive(synth_root, scale):
 
 
 @pytest.mark.parametrize("kind", IMAGE_KINDS)
-@pytest.mark.parametrize(
-    ("relative", "reader"), [(RGB, read_rgb), (DEPTH, read_depth), (MASK, read_mask)]
-)
+@pytest.mark.parametrize(("relative", "reader"), [(RGB, "rgb"), (DEPTH, "depth"), (MASK, "mask")])
 def test_broken_image_files(synth_root, tmp_path, relative, reader, kind):
     data = mutate_image(synth_root / relative, kind)
     path = tmp_path / "image.png"
     if data is not None:
         path.write_bytes(data)
-    try:
-        array = reader(path)
-    except DatasetError as error:
-        assert "image.png" in str(error)
-        return
-    if reader is read_rgb:
-        assert array.dtype == np.uint8 and array.ndim == 3 and array.shape[2] == 3
-    elif reader is read_depth:
-        assert array.dtype == np.float32 and array.ndim == 2 and np.isfinite(array).all()
-    else:
-        assert array.dtype == np.bool_ and array.ndim == 2
+    assert infer_input_outcome(reader, path, "image.png") in ("refused", "accepted")
 
 
 @pytest.fixture(scope="module")
@@ -220,3 +194,28 @@ def test_cli_refuses_bad_inputs_with_one_line(frame_files, capsys, case):
     assert len(lines) == 1 and lines[0].startswith("prgcn infer: error: "), captured.err
     assert re.search(pattern, lines[0]), lines[0]
     assert "no-model.pt" not in lines[0]  # refused before the checkpoint was looked at
+
+
+def test_the_bad_input_scripts_infer_row_finds_nothing_silent(synth_root, tmp_path):
+    """``benchmarks/bad_inputs.py``'s row of ``prgcn infer`` inputs, run whole: every input is
+    refused naming it or read as documented; the counts are the table's in docs/benchmarks.md."""
+    import sys
+    from collections import Counter
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    import bad_inputs
+
+    counts: Counter = Counter()
+    bad_inputs.infer_inputs(
+        synth_root, tmp_path, lambda _row, outcome, _what: counts.update([outcome])
+    )
+    tried = (
+        3 * len(IMAGE_KINDS)
+        + len(DEPTH_ARRAY_SHAPES) * len(DEPTH_ARRAY_DTYPES) * len(DEPTH_ARRAY_FILLS)
+        + len(CAMERA_STRINGS)
+        + len(CAMERA_FILES)
+    )
+    assert sum(counts.values()) == tried
+    assert set(counts) <= {"refused", "accepted"}, counts
+    assert counts["accepted"] >= 3  # the valid camera strings at least
