@@ -83,6 +83,7 @@ __all__ = [
     "HEAD_CHANNELS",
     "CPU_HEAD_CHANNELS",
     "CPU_TEXTURE_STRIDE",
+    "CPU_POINT_UNIT",
     "CLASS_WEIGHTINGS",
     "PVN3DOutput",
     "PVN3DLosses",
@@ -126,6 +127,11 @@ points; scaled by 2.5 they hold 10-30, as PVN3D's do at 12,288 points."""
 CPU_TEXTURE_STRIDE = 16
 """The RGB backbone's output stride on the CPU (PSPNet, PVN3D: 8): its last layer at 8 costs
 a quarter of a CPU step on whole 320 x 240 frames; at 16, 40 % of a step less in all."""
+CPU_POINT_UNIT = 0.1
+"""The length (metres) in which PointNet++'s layers see grouped coordinates on the CPU (PVN3D:
+metres): a ball of a few centimetres in metres is outweighed by the colours beside it. Fitting 6
+generated frames for 160 steps, the keypoint / centre offsets' L1 went from 0.079 / 0.051 m
+(metres) to 0.063 / 0.047 m, the instances found from 89 to 100 %."""
 HEAD_CHANNELS = (1024, 512)
 """PVN3D's hidden widths of the three heads (each then narrows to 128 or 256 before its
 output)."""
@@ -636,7 +642,8 @@ class PVN3DNet(_PVN3DBody):
     @classmethod
     def cpu(cls, num_objects: int, **overrides) -> PVN3DNet:
         """The CPU-sized host for ``data.scene.CPU_N_SCENE`` points: :data:`CPU_SA_NPOINTS`,
-        :data:`CPU_RADIUS_SCALE`, :data:`CPU_HEAD_CHANNELS`."""
+        :data:`CPU_RADIUS_SCALE`, :data:`CPU_HEAD_CHANNELS`, :data:`CPU_POINT_UNIT`."""
+        overrides.setdefault("point_unit", CPU_POINT_UNIT)
         overrides.setdefault("sa_npoints", CPU_SA_NPOINTS)
         overrides.setdefault("radius_scale", CPU_RADIUS_SCALE)
         overrides.setdefault("head_channels", CPU_HEAD_CHANNELS)
@@ -1156,7 +1163,7 @@ class PVN3DPoseConfig:
     head_channels: tuple[int, ...] = CPU_HEAD_CHANNELS  # heads' hidden widths; PVN3D: 1024, 512
     colour_skip: bool = True  # the heads also read each point's colour (PVN3D: False)
     zero_offset_init: bool = True  # votes start at the points (PVN3D: default init, ~2 m off)
-    point_unit: float = 1.0  # PointNet++ sees grouped xyz in this length, metres; PVN3D: 1
+    point_unit: float = CPU_POINT_UNIT  # PointNet++ sees grouped xyz in it, metres; PVN3D: 1
     offset_unit: float = 1.0  # the vote heads predict in this length, metres; PVN3D: 1
     texture_pyramid_channels: int = 128  # the RGB branch's PSPNet widths (TextureEncoder's)
     texture_psp_channels: int = 256
@@ -1228,7 +1235,7 @@ class PVN3DPoseModel(nn.Module):
         head_channels: Sequence[int] = CPU_HEAD_CHANNELS,
         colour_skip: bool = True,
         zero_offset_init: bool = True,
-        point_unit: float = 1.0,
+        point_unit: float = CPU_POINT_UNIT,
         offset_unit: float = 1.0,
         texture_pyramid_channels: int = 128,
         texture_psp_channels: int = 256,

@@ -20,6 +20,7 @@ from prgcn_modules.adapters.pvn3d import (
     PVN3DNet,
     PVN3DOutput,
     PVN3DPoseConfig,
+    PVN3DPoseModel,
     PVN3DWithMMFGCN,
     attach,
     estimate_poses,
@@ -532,3 +533,22 @@ def test_offset_unit_is_the_length_the_vote_heads_predict_in(variant):
     assert float(tenths.offset_unit) == 1.0
     with pytest.raises(InputError, match="offset_unit must be a positive length"):
         PVN3DNet(3, offset_unit=-1.0, texture=texture)
+
+
+def test_the_cpu_host_sees_pointnet2_coordinates_in_tenths_of_a_metre():
+    texture = TextureEncoder(128, up_channels=(), psp_channels=32)
+    assert float(PVN3DNet.cpu(3, texture=texture).pointnet2.unit) == pytest.approx(0.1)
+    assert float(PVN3DNet(3, texture=texture).pointnet2.unit) == 1.0  # PVN3D's own: metres
+    assert PVN3DPoseConfig(num_objects=3).point_unit == pytest.approx(0.1)  # the engine's
+    assert PVN3DPoseConfig(num_objects=3).offset_unit == 1.0
+    # an engine checkpoint saved before the units existed loads as it was trained: in metres
+    model = PVN3DPoseModel(
+        3,
+        sa_npoints=(32, 16, 8, 4),
+        texture_pyramid_channels=16,
+        texture_psp_channels=32,
+        texture_up_channels=(),
+    )
+    old = {k: v for k, v in model.state_dict().items() if not k.endswith("unit")}
+    model.load_state_dict(old)
+    assert float(model.net.pointnet2.unit) == 1.0 and float(model.net.offset_unit) == 1.0
