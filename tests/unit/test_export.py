@@ -20,21 +20,41 @@ def tiny_prgcn(texture=True):
     torch.manual_seed(0)
     encoder = None if texture else torch.nn.Conv2d(3, 8, 3, padding=1)
     return pnn.PRGCN(
-        3, num_points=16, num_refined=32, num_refined_samples=8, k=4, fused_channels=(16,),
-        rgb_channels=8, texture_encoder=encoder,
+        3,
+        num_points=16,
+        num_refined=32,
+        num_refined_samples=8,
+        k=4,
+        fused_channels=(16,),
+        rgb_channels=8,
+        texture_encoder=encoder,
     )
 
 
 def tiny_prn():
     torch.manual_seed(0)
-    return pnn.PRN(16, 32, encoder_channels=(8, 8, 16, 16, 16, 32), latent_channels=32,
-                   fc_channels=32, code_channels=16, mid_hidden=(16,), fine_hidden=(16, 16))
+    return pnn.PRN(
+        16,
+        32,
+        encoder_channels=(8, 8, 16, 16, 16, 32),
+        latent_channels=32,
+        fc_channels=32,
+        code_channels=16,
+        mid_hidden=(16,),
+        fine_hidden=(16, 16),
+    )
 
 
 def tiny_mmfgcn():
     torch.manual_seed(0)
-    return pnn.MMFGCN(8, geometry_channels=(8, 16), refined_channels=(8,), fc_channels=(16,),
-                      k=4, num_refined_samples=10)
+    return pnn.MMFGCN(
+        8,
+        geometry_channels=(8, 16),
+        refined_channels=(8,),
+        fc_channels=(16,),
+        k=4,
+        num_refined_samples=10,
+    )
 
 
 def eager(model, inputs):
@@ -49,6 +69,22 @@ def assert_same(got, want):
 
 
 @pytest.fixture(scope="module")
+def recorded():
+    """``recorded(factory)``: ``(model, inputs, program)``, the eval-mode model's export on its
+    default example inputs, recorded once per module (recording is most of an export's time)."""
+    cache = {}
+
+    def get(factory):
+        if factory not in cache:
+            model = factory().eval()
+            inputs = ex.example_inputs(model)
+            cache[factory] = (model, inputs, ex.export_program(model, inputs))
+        return cache[factory]
+
+    return get
+
+
+@pytest.fixture(scope="module")
 def prgcn_files(tmp_path_factory):
     model = tiny_prgcn(texture=False).train()
     folder = tmp_path_factory.mktemp("export")
@@ -58,6 +94,21 @@ def prgcn_files(tmp_path_factory):
     pt2 = ex.save_export(model, folder / "model.pt2", inputs=inputs, program=program)
     onnx = ex.save_export(model, folder / "model.onnx", inputs=inputs, program=program)
     return model, pt2, onnx
+
+
+@pytest.fixture(scope="module")
+def prgcn_loaded(prgcn_files):
+    """``prgcn_loaded(kind)``: the written file of that kind through :func:`load_export`, loaded
+    once per module (reloading a ``.pt2`` takes about as long as recording a small model)."""
+    _, pt2, onnx = prgcn_files
+    runs = {}
+
+    def get(kind):
+        if kind not in runs:
+            runs[kind] = ex.load_export((pt2 if kind == "pt2" else onnx).path)
+        return runs[kind]
+
+    return get
 
 
 def test_signature_names_every_input_and_output_with_a_dynamic_batch(prgcn_files):
@@ -71,8 +122,14 @@ def test_signature_names_every_input_and_output_with_a_dynamic_batch(prgcn_files
     ]
     names = [spec.name for spec in pt2.signature.outputs]
     assert names == [
-        "rotation", "translation", "point_quaternions", "point_translations", "confidence",
-        "refined_fine", "refined_mid", "refined_coarse",
+        "rotation",
+        "translation",
+        "point_quaternions",
+        "point_translations",
+        "confidence",
+        "refined_fine",
+        "refined_mid",
+        "refined_coarse",
     ]
     assert pt2.signature.outputs[0].shape == ("B", 3, 3)
     text = pt2.signature.format()
@@ -83,9 +140,9 @@ def test_signature_names_every_input_and_output_with_a_dynamic_batch(prgcn_files
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["pt2", "onnx"])
 @pytest.mark.parametrize("batch", [1, 3])
-def test_prgcn_export_equals_eager_on_new_inputs(prgcn_files, kind, batch):
-    model, pt2, onnx = prgcn_files
-    run = ex.load_export((pt2 if kind == "pt2" else onnx).path)
+def test_prgcn_export_equals_eager_on_new_inputs(prgcn_files, prgcn_loaded, kind, batch):
+    model, _, _ = prgcn_files
+    run = prgcn_loaded(kind)
     new = ex.example_inputs(model, batch, seed=10 + batch, crop_size=CROP)
     got = run(**new)
     assert_same(got, eager(model, new))
@@ -94,21 +151,18 @@ def test_prgcn_export_equals_eager_on_new_inputs(prgcn_files, kind, batch):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("factory", [tiny_prn, tiny_mmfgcn], ids=["PRN", "MMFGCN"])
-def test_prn_and_mmfgcn_export_to_pt2_and_onnx(factory, tmp_path):
-    model = factory()
-    inputs = ex.example_inputs(model)
+def test_prn_and_mmfgcn_export_to_pt2_and_onnx(factory, recorded, tmp_path):
+    model, inputs, program = recorded(factory)
     new = ex.example_inputs(model, 3, seed=4)
     want = eager(model, new)
-    program = ex.export_program(model, inputs)
     for name in ("model.pt2", "model.onnx"):
         result = ex.save_export(model, tmp_path / name, inputs=inputs, program=program)
         assert [s.name for s in result.signature.inputs] == list(inputs)
         assert_same(ex.load_export(result.path)(**new), want)
 
 
-def test_value_checks_step_aside_only_while_recording():
-    model = tiny_prn().eval()
-    program = ex.export_program(model)
+def test_value_checks_step_aside_only_while_recording(recorded):
+    model, _, program = recorded(tiny_prn)
     bad = ex.example_inputs(model, 1, seed=3)["points"]
     bad[0, 0, 0] = float("nan")
     with pytest.raises(InputError, match="non-finite"):
@@ -161,9 +215,8 @@ def test_argument_errors(tmp_path, monkeypatch):
         ex.export_onnx(model)
 
 
-def test_load_export_names_the_inputs_it_takes(prgcn_files):
-    _, pt2, _ = prgcn_files
-    run = ex.load_export(pt2.path)
+def test_load_export_names_the_inputs_it_takes(prgcn_loaded):
+    run = prgcn_loaded("pt2")
     with pytest.raises(InputError, match=r"takes the inputs \['rgb_crop', 'choose', 'points'"):
         run(points=torch.zeros(1, 16, 3))
 
