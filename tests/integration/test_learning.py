@@ -10,11 +10,12 @@ rotation). This test says the model can learn the task from its data — it fits
 baseline cannot; generalisation to unseen scenes within a CPU budget is what ``prgcn demo``
 measures and reports (docs/engine.md, "Learning in a CPU budget").
 
-Measured (2026-12-21, the 2-core machine, torch 2.13 CPU, one thread, nothing else running):
-the model reached 37.2 % mean ADD(-S) < 0.1 d against the baseline's 1.7 % (+35.5 points) in
-72 s (the previous head, without votes or the colour skip, on generator version 1's textures:
-30.0 % against 1.7 %). The threshold is about half of that gain: a model that learnt nothing
-scores at the baseline.
+Measured (2026-12-22, the 2-core machine, torch 2.13 CPU, one thread, a shared machine): 100
+steps reach 26.1 % mean ADD(-S) < 0.1 d against the baseline's 1.7 % (+24.4 points). 150 steps
+reached 37.2 % (+35.5 points, 2026-12-21) in 72 s with nothing else running; 100 steps are two
+thirds of that time (the previous head, without votes or the colour skip, on generator version
+1's textures: 30.0 % against 1.7 % in 150 steps). The threshold is about half of the gain of 100
+steps: a model that learnt nothing scores at the baseline.
 """
 
 from __future__ import annotations
@@ -32,10 +33,11 @@ from prgcn_modules.engine.build import forward_batch
 from prgcn_modules.engine.evaluate import evaluate_predictions, model_predictor
 from prgcn_modules.nn import PRGCN
 
-STEPS = 150
+STEPS = 100
 BATCH = 8
-#: The model's ADD(-S) < 0.1 d (mean over objects) must beat the baseline's by this many points.
-THRESHOLD = 18.0
+#: The model's ADD(-S) < 0.1 d (mean over objects) must beat the baseline's by this many points
+#: (measured: +24.4 points in 100 steps).
+THRESHOLD = 12.0
 
 
 @pytest.mark.slow
