@@ -1,20 +1,18 @@
-"""The PVN3D-style host learns to find the objects of generated frames — and, so far, no more.
+"""The PVN3D-style host learns to find the objects of generated frames and beats the trivial
+baseline's poses on them.
 
 Seeded and small: the engine's scene model (``model.type: pvn3d``, its CPU defaults with a
 narrower RGB branch, 1,024 scene points) trains for a fixed number of steps on the whole
 frames of 3 generated scenes (160 x 120, 3 objects each) and is scored on the same frames.
 
-Measured (2026-12-22, the 2-core machine, torch 2.13 CPU, one thread; 160 steps of 2 frames):
-with the vote heads' last layers starting at zero (``zero_offset_init``, the CPU default) the
-segmentation finds 83 % of the 18 instances (mask IoU 57 %; untrained: 0 %), and 15 % of the
-instances are within ADD(-S) 0.1 d (ADD(-S) AUC 73.2 %) against the trivial baseline's 0 %
-(72.0 %), on its own training frames. With PVN3D's default init of those layers (first offsets
-about 2 m long) it found 94 % (IoU 61 %) but no instance was within 0.1 d (AUC 73.3 %): its
-offsets (eval-mode L1 0.094 and 0.062 m; zero init 0.089 and 0.054 m) stay near the level of a
-constant offset per frame (0.081 and 0.064 m on these frames). Earlier, without the colour
-skip: 89 % found (IoU 54 %). The thresholds below are set with margin under these values; the
-pose figures are printed, not asserted: a few instances of eighteen is one seed's luck, not a
-threshold (docs/studies.md has the study's figures).
+Measured (2026-12-22, the 2-core machine under load from other jobs, torch 2.13 CPU, one
+thread; 100 steps of 2 frames, seed 0), with PointNet++ seeing its coordinates in 0.1 m units
+(``point_unit``, the CPU default): the segmentation finds all 18 instances (mask IoU 54 %),
+ADD(-S) < 0.1 d is 10 % and the ADD(-S) AUC 79.6 % against the trivial baseline's 0 % and
+72.0 %, on its own training frames (after 80 steps: 94 % found, IoU 54 %, 20 % and 76.3 %).
+The thresholds below are set with margin under these values. The test took 231 s with other
+jobs loading the machine (load average 4 to 5 on 2 cores); it trains 100 steps where its former
+version (PointNet++ in metres, 181 s) trained 160.
 """
 
 from __future__ import annotations
@@ -32,17 +30,30 @@ from prgcn_modules.engine.baseline import baseline_predictor, training_mean_rota
 from prgcn_modules.engine.build import object_metadata
 from prgcn_modules.engine.evaluate import evaluate_scene_model
 
-STEPS = 160
+STEPS = 100
 BATCH = 2
 N_SCENE = 1024
-#: the share of the instances whose object the segmentation must find (measured 0.83)
-FOUND_RATE = 0.75
-#: the segmentation's mean IoU over the instances (measured 0.57)
+#: the share of the instances whose object the segmentation must find (measured 1.0: 18 of 18)
+FOUND_RATE = 0.9
+#: the segmentation's mean IoU over the instances (measured 0.54)
 MASK_IOU = 0.35
+#: ADD(-S) AUC over the trivial baseline's (measured 0.796 against 0.720)
+AUC_MARGIN = 0.03
+
+
+@pytest.fixture
+def one_thread():
+    """The measurement above ran on one thread; with two, float sums in another order gave 17
+    of the 18 instances found and an ADD(-S) AUC of 75.8 % (the same run otherwise)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.mark.slow
-def test_pvn3d_learns_to_find_its_objects(tmp_path):
+@pytest.mark.usefixtures("one_thread")
+def test_pvn3d_learns_to_find_its_objects_and_beats_the_trivial_baseline(tmp_path):
     root = generate_dataset(
         tmp_path / "data",
         num_scenes=3,
@@ -64,18 +75,6 @@ def test_pvn3d_learns_to_find_its_objects(tmp_path):
         texture_psp_channels=64,
         texture_up_channels=(64,),
     )
-    objects = object_metadata(bop, num_points=200)
-
-    def evaluate():
-        dataset.set_epoch(0)
-        return evaluate_scene_model(
-            model,
-            [collate_scenes([dataset[i] for i in range(len(dataset))])],
-            objects=objects,
-            baseline=baseline_predictor(training_mean_rotations(bop)),
-        )
-
-    untrained = evaluate()
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
     generator = torch.Generator().manual_seed(0)
     for step in range(STEPS):
@@ -89,17 +88,23 @@ def test_pvn3d_learns_to_find_its_objects(tmp_path):
         optimiser.zero_grad()
         losses.total.backward()
         optimiser.step()
-    result = evaluate()
+    dataset.set_epoch(0)
+    result = evaluate_scene_model(
+        model,
+        [collate_scenes([dataset[i] for i in range(len(dataset))])],
+        objects=object_metadata(bop, num_points=200),
+        baseline=baseline_predictor(training_mean_rotations(bop)),
+    )
     found = 1 - result.missed / len(result.records)
+    ours, baseline = result.report.mean, result.baseline.mean
     message = (
-        f"found {found:.1%} of {len(result.records)} instances (untrained: "
-        f"{1 - untrained.missed / len(untrained.records):.1%}), mask IoU {result.mask_iou:.1%}; "
-        f"ADD(-S) < 0.1 d {result.report.mean.add_or_adds_accuracy:.1%} and ADD(-S) AUC "
-        f"{result.report.mean.add_or_adds_auc:.1%} against the trivial baseline's "
-        f"{result.baseline.mean.add_or_adds_accuracy:.1%} and "
-        f"{result.baseline.mean.add_or_adds_auc:.1%}"
+        f"found {found:.1%} of {len(result.records)} instances, mask IoU {result.mask_iou:.1%}; "
+        f"ADD(-S) < 0.1 d {ours.add_or_adds_accuracy:.1%} and ADD(-S) AUC "
+        f"{ours.add_or_adds_auc:.1%} against the trivial baseline's "
+        f"{baseline.add_or_adds_accuracy:.1%} and {baseline.add_or_adds_auc:.1%}"
     )
     print(message)
     assert found >= FOUND_RATE, message
     assert result.mask_iou >= MASK_IOU, message
-    assert result.mask_iou > untrained.mask_iou + 0.2, message
+    assert ours.add_or_adds_accuracy > baseline.add_or_adds_accuracy, message
+    assert ours.add_or_adds_auc > baseline.add_or_adds_auc + AUC_MARGIN, message
