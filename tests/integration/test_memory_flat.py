@@ -60,3 +60,36 @@ def test_a_rerun_with_the_same_work_folder_replaces_its_own_runs(tmp_path):
     assert memory.fresh(run) == run and not run.exists()
     assert (tmp_path / "data").is_dir()
     assert memory.fresh(tmp_path / "never_made") == tmp_path / "never_made"
+
+
+TRAIN_GROWTH_LIMIT_MIB = 40.0
+"""Allowed growth of ``prgcn train``'s peak from 1 to 4 epochs (3 steps each, the tiny PR-GCN,
+160×120 frames). Measured on the 2-core machine (2026-12-22, other jobs running): 804 MiB after
+1 epoch, 828 MiB after 4 (+24 MiB); the benchmark's 2 → 10 epochs grew 9 MiB, all of it in the
+first epoch. A leak of one batch per step (~0.3 MiB of crops,
+points and graphs) over the 9 more steps stays under this; a kept autograd graph per step or
+an optimiser state per epoch would not."""
+
+
+@pytest.mark.slow
+def test_the_peak_memory_of_training_does_not_grow_with_its_epochs(tmp_path):
+    from prgcn_modules.data.synth import generate_dataset
+
+    root = generate_dataset(
+        tmp_path / "data", num_scenes=2, frames_per_scene=4, seed=1, width=160, height=120,
+        objects_per_frame=3, test_scenes=1, progress=False,
+    )  # fmt: skip
+    peaks = []
+    for epochs in (1, 4):
+        result = memory.measure(
+            memory.prgcn(
+                "train", "--data", str(root), "--output", str(tmp_path / f"train_{epochs}"),
+                *[f"--set={o}" for o in memory.TINY_MODEL],
+                f"--set=train.epochs={epochs}", "--set=train.max_steps_per_epoch=3",
+                "--set=train.batch_size=4", "--set=train.prn_batch_size=4",
+                "--set=train.keep_last=1",
+            )
+        )  # fmt: skip
+        peaks.append(result["peak_mib"])
+    print(f"peak RSS: 1 epoch {peaks[0]:.0f} MiB, 4 epochs {peaks[1]:.0f} MiB")
+    assert peaks[1] - peaks[0] <= TRAIN_GROWTH_LIMIT_MIB, peaks
