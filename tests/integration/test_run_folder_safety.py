@@ -1,9 +1,11 @@
-"""Real processes: two `prgcn synth` or two `prgcn train` on one folder (the second refused,
-naming the first), SIGTERM to a training run (a checkpoint, one line, exit 143), a fresh run
-in a used folder and a resume under a changed configuration (refused)."""
+"""Real processes: a `prgcn synth` into a folder another writer holds and two `prgcn train` on
+one folder (refused, naming the holder), SIGTERM to a training run (a checkpoint, one line,
+exit 143), a fresh run in a used folder and a resume under a changed configuration
+(refused)."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -16,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit" / "engine"))
 from tiny_run import TINY_MODEL, prgcn_command  # noqa: E402
 
 from prgcn_modules.cli import main  # noqa: E402
-from prgcn_modules.io import LOCK_FILE  # noqa: E402
+from prgcn_modules.io import LOCK_FILE, FolderLock  # noqa: E402
 
 SYNTH = ["--scenes", "2", "--frames-per-scene", "2", "--width", "96", "--height", "72"]
 
@@ -40,11 +42,14 @@ def test_two_writers_of_one_folder_and_a_stopped_run(tmp_path, capsys):
     arguments = ["train", "--data", str(data), "--output", str(out)]
     arguments += [item for setting in sets for item in ("--set", setting)]
     run = subprocess.Popen(prgcn_command(*arguments), stderr=subprocess.PIPE, text=True)
-    # meanwhile two `prgcn synth` into one folder, started together: whichever takes the
-    # lock first generates, the other is refused naming it
+    # meanwhile a `prgcn synth` into a folder another writer holds is refused naming it, then
+    # generates once the folder is free. The holder is this process: two `prgcn synth`
+    # started together race (the first may finish before the second starts, and then the
+    # second rightly finds a complete dataset)
     synth = tmp_path / "synth"
     command = prgcn_command("synth", "--out", str(synth), *SYNTH, "--no-progress")
-    both = [subprocess.Popen(command, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    holder = FolderLock(synth, what="dataset folder").acquire()
+    refused = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
 
     _wait_for(out / "metrics.jsonl", run)  # training has started
     # a second run into the same folder, even a resume, is refused while the first runs
@@ -61,12 +66,14 @@ def test_two_writers_of_one_folder_and_a_stopped_run(tmp_path, capsys):
     assert (out / "checkpoints" / f"checkpoint-{step:09d}.pt").is_file()
     assert not (out / LOCK_FILE).exists()
 
-    errors = [p.communicate(timeout=300)[1] for p in both]
-    assert sorted(p.returncode for p in both) == [0, 2], errors
-    winner, loser = (0, 1) if both[0].returncode == 0 else (1, 0)
-    expected = f"dataset folder {synth} is in use by another process (pid {both[winner].pid}"
-    assert expected in errors[loser]
-    assert not (synth / LOCK_FILE).exists()
+    error = refused.communicate(timeout=300)[1]
+    assert refused.returncode == 2, error[-2000:]
+    assert f"dataset folder {synth} is in use by another process (pid {os.getpid()}" in error
+    assert not (synth / "camera.json").exists()  # nothing written beside the holder
+    holder.release()
+    generated = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert generated.returncode == 0, generated.stderr[-2000:]
+    assert (synth / "camera.json").is_file() and not (synth / LOCK_FILE).exists()
 
     # a fresh run in the used folder is refused; so is a resume under another seed
     assert main(arguments) == 2
