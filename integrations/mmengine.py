@@ -30,7 +30,8 @@ from collections.abc import Iterable
 from typing import Any
 
 from ..errors import DuplicateModuleError, InputError
-from ..registry import KINDS, RegistryEntry, get_registry
+from ..plugins import KINDS, get_registry
+from ..registry import RegistryEntry
 
 __all__ = ["register_into", "REGISTERED"]
 

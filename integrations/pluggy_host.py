@@ -27,7 +27,7 @@ import pluggy
 
 from .. import hookspecs
 from ..errors import InputError
-from ..registry import KINDS, get_registry
+from ..plugins import KINDS, get_registry
 
 __all__ = ["HOOK_NAMES", "host_hookspecs", "host_plugin", "register_with_host"]
 

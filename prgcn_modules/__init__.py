@@ -50,9 +50,9 @@ _EXPORTS = {
     "load_resnet18_state_dict": "nn",
     "select_best": "nn",
     "hookimpl": "hookspecs",
-    "register_module": "registry",
-    "create_module": "registry",
-    "list_modules": "registry",
+    "register_module": "plugins",
+    "create_module": "plugins",
+    "list_modules": "plugins",
 }
 
 __getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

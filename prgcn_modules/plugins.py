@@ -1,9 +1,32 @@
-"""Plugin loading: the built-in plugin, the ``prgcn_modules`` entry points, ``prgcn plugins``.
+"""The library's registries and the plugins that fill them: ``prgcn_modules`` entry points,
+the built-in plugin, ``prgcn plugins``.
 
-On the first lookup in a library registry (:mod:`prgcn_modules.registry`), :func:`load_plugins`
-builds one pluggy manager (project ``prgcn_modules``, hooks of :mod:`prgcn_modules.hookspecs`),
-registers the built-in plugin (:data:`BUILTIN_PLUGIN`: the library's own modules, models and
-datasets, through the same hooks as any plugin), then every entry point of the group
+Four registries, one per kind (:data:`KINDS`), each a :class:`PluginRegistry` (a
+:class:`~prgcn_modules.registry.Registry` that loads the plugins on its first lookup):
+
+- ``modules`` — ``nn.Module`` classes built from keyword arguments (``create_module("prn",
+  num_refined=256)``): ``prn``, ``mmf_gcn``, ``prgcn``, ``edge_conv``, ...;
+- ``models`` — what ``model.type`` of a run config names: factories called with the ``model``
+  section (plus ``num_objects`` / ``num_points`` from the data) that return a model keeping
+  the engine's contract (:func:`prgcn_modules.engine.models.check_trainable_model`);
+- ``adapters`` — host pipelines with PRN / MMF-GCN put in;
+- ``datasets`` — dataset readers and generators (``bop``, ``synthetic``).
+
+Example::
+
+    from prgcn_modules import create_module, list_modules, register_module
+
+    @register_module("my_block")
+    class MyBlock(torch.nn.Module): ...
+
+    block = create_module("my_block", width=64)
+    list_modules("edge*")            # ['edge_conv']
+
+On the first *lookup* (``get``, ``create``, ``list``, ``in``, ...), never on import,
+:func:`load_plugins` builds one pluggy manager (project ``prgcn_modules``, hooks of
+:mod:`prgcn_modules.hookspecs`), registers the built-in plugin (the object at
+:data:`BUILTIN_VALUE`: the library's own modules, models and datasets, through the same hooks
+as any plugin), then every entry point of the group
 ``prgcn_modules`` in name order, and calls each plugin's hooks with the registries, one plugin
 at a time, so every name remembers the plugin that registered it.
 
@@ -18,24 +41,35 @@ at a time, so every name remembers the plugin that registered it.
 from __future__ import annotations
 
 import argparse
+import importlib
 import importlib.metadata
 import os
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import pluggy
 
 from . import hookspecs
-from .errors import DuplicateModuleError, PluginError
-from .hookspecs import PROJECT_NAME, hookimpl
-from .registry import KINDS, get_registry, registering_as
+from .errors import DuplicateModuleError, InputError, PluginError
+from .hookspecs import PROJECT_NAME
+from .registry import Registry, registering_as
 
 __all__ = [
+    "KINDS",
+    "PluginRegistry",
+    "MODULES",
+    "MODELS",
+    "ADAPTERS",
+    "DATASETS",
+    "get_registry",
+    "register_module",
+    "create_module",
+    "list_modules",
     "ENTRY_POINT_GROUP",
     "DISABLE_AUTOLOAD_ENV",
-    "BUILTIN_PLUGIN",
-    "BuiltinPlugin",
+    "BUILTIN_VALUE",
     "PluginInfo",
     "autoload_enabled",
     "load_plugins",
@@ -55,7 +89,8 @@ ENTRY_POINT_GROUP = PROJECT_NAME
 DISABLE_AUTOLOAD_ENV = "PRGCN_DISABLE_PLUGIN_AUTOLOAD"
 """Set to ``1`` to load no entry-point plugin (the built-ins still load)."""
 BUILTIN_NAME = "builtin"
-BUILTIN_VALUE = "prgcn_modules.plugins:BUILTIN_PLUGIN"
+BUILTIN_VALUE = "prgcn_modules.engine.build:BUILTIN_PLUGIN"
+"""Where the built-in plugin object is (``module:attribute``, its entry point's value)."""
 
 
 @dataclass(frozen=True)
@@ -80,72 +115,68 @@ class PluginInfo:
         return f"plugin {self.name!r} (distribution {self.distribution} {self.version})"
 
 
-class BuiltinPlugin:
-    """The library's own registrations, made through the public hooks like any plugin's."""
+#: The registry kinds, in the order plugins fill them.
+KINDS = ("modules", "models", "adapters", "datasets")
+"""The four kinds of registry: modules, models (``model.type``), adapters, datasets."""
 
-    @hookimpl
-    def prgcn_register_modules(self, registry):
-        from .nn import (
-            DGCNN,
-            MMFGCN,
-            PRGCN,
-            PRN,
-            CoordinateHead,
-            EdgeConv,
-            PointDiscriminator,
-            PoseHead,
-            ResNet18Backbone,
-            TextureEncoder,
+
+class PluginRegistry(Registry):
+    """A :class:`~prgcn_modules.registry.Registry` that loads the plugins
+    (:func:`load_plugins`) before its first lookup; the four library registries are these."""
+
+    def load(self) -> None:
+        """Load the plugins (once; :func:`load_plugins`)."""
+        load_plugins()
+
+    def unknown_hint(self) -> str:
+        """The loaded plugins and where a plugin's names come from, for the message."""
+        return (
+            f"; {describe_loaded_plugins()}; a plugin adds names through the "
+            "'prgcn_modules' entry-point group (docs/plugins.md)"
         )
 
-        for name, cls in (
-            ("prn", PRN),
-            ("mmf_gcn", MMFGCN),
-            ("prgcn", PRGCN),
-            ("edge_conv", EdgeConv),
-            ("texture_encoder", TextureEncoder),
-            ("resnet18_backbone", ResNet18Backbone),
-            ("pose_head", PoseHead),
-            ("coordinate_head", CoordinateHead),
-            ("point_discriminator", PointDiscriminator),
-            ("dgcnn", DGCNN),
-        ):
-            registry.register_module(name, module=cls)
 
-    @hookimpl
-    def prgcn_register_models(self, registry):
-        from .adapters.densefusion import VARIANTS
-        from .engine.build import build_dgcnn_baseline, build_prgcn, densefusion_factory
-
-        registry.register_module("prgcn", module=build_prgcn)
-        registry.register_module("dgcnn-baseline", module=build_dgcnn_baseline)
-        for variant in VARIANTS:  # the DenseFusion-style host and its Table 6 variants
-            registry.register_module(variant, module=densefusion_factory(variant))
-        from .adapters.pvn3d import VARIANTS as PVN3D_VARIANTS
-        from .engine.build import pvn3d_factory
-
-        for variant in PVN3D_VARIANTS:  # the PVN3D-style host (scene models), Table 6
-            registry.register_module(variant, module=pvn3d_factory(variant))
-
-    @hookimpl
-    def prgcn_register_adapters(self, registry):
-        # The built-in adapters: each name builds the wrapped host (``attach(host, ...)``).
-        from .adapters import densefusion, pvn3d
-
-        registry.register_module("densefusion", module=densefusion.attach)
-        registry.register_module("pvn3d", module=pvn3d.attach)
-
-    @hookimpl
-    def prgcn_register_datasets(self, registry):
-        from .data.bop import BopDataset
-        from .data.synth import generate_dataset
-
-        registry.register_module("bop", module=BopDataset)
-        registry.register_module("synthetic", module=generate_dataset)
+MODULES = PluginRegistry("modules")
+"""The modules registry (``register_module`` / ``create_module`` / ``list_modules``)."""
+MODELS = PluginRegistry("models")
+"""The models registry: what a run config's ``model.type`` names."""
+ADAPTERS = PluginRegistry("adapters")
+"""The adapters registry: host wrappers (``attach`` functions)."""
+DATASETS = PluginRegistry("datasets")
+"""The datasets registry: readers and generators."""
+_REGISTRIES = {"modules": MODULES, "models": MODELS, "adapters": ADAPTERS, "datasets": DATASETS}
 
 
-BUILTIN_PLUGIN = BuiltinPlugin()
-"""The built-in plugin object (also declared as the ``builtin`` entry point)."""
+def get_registry(kind: str) -> Registry:
+    """The library registry of ``kind``: one of :data:`KINDS`."""
+    registry = _REGISTRIES.get(kind)
+    if registry is None:
+        raise InputError(f"kind must be one of {list(KINDS)}; got {kind!r}")
+    return registry
+
+
+def register_module(
+    name: str | Callable[..., Any] | None = None,
+    *,
+    override: bool = False,
+    module: Callable[..., Any] | None = None,
+) -> Any:
+    """Register a module class in the ``modules`` registry (:meth:`Registry.register_module`)."""
+    return MODULES.register_module(name, override=override, module=module)
+
+
+def create_module(name: str, /, **kwargs: Any) -> Any:
+    """Build the module registered as ``name`` from keyword arguments (loads plugins first).
+
+    Raises:
+        UnknownModuleError: no module of that name; the message lists close matches.
+    """
+    return MODULES.create(name, **kwargs)
+
+
+def list_modules(pattern: str = "*") -> list[str]:
+    """The registered module names matching ``pattern`` (shell-style), sorted."""
+    return MODULES.list(pattern)
 
 
 class _State:
@@ -171,12 +202,12 @@ def _new_manager() -> pluggy.PluginManager:
 
 
 def _snapshots() -> dict[str, Any]:
-    return {kind: get_registry(kind)._snapshot() for kind in KINDS}
+    return {kind: get_registry(kind).snapshot() for kind in KINDS}
 
 
 def _restore(snapshots: dict[str, Any]) -> None:
     for kind, snapshot in snapshots.items():
-        get_registry(kind)._restore(snapshot)
+        get_registry(kind).restore(snapshot)
 
 
 def _unknown_hooks(manager: pluggy.PluginManager, plugin: object) -> list[str]:
@@ -232,6 +263,13 @@ def _builtin_info() -> PluginInfo:
     return PluginInfo(BUILTIN_NAME, "prgcn-modules", __version__, BUILTIN_VALUE)
 
 
+def _builtin_plugin() -> object:
+    """The built-in plugin object, imported from :data:`BUILTIN_VALUE` as an entry point is
+    (it sits above the engine, whose factories it registers: this module never imports it)."""
+    module, _, attribute = BUILTIN_VALUE.partition(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
 def load_plugins() -> tuple[PluginInfo, ...]:
     """Load the built-in plugin and (unless disabled) every entry-point plugin, once.
 
@@ -251,7 +289,7 @@ def load_plugins() -> tuple[PluginInfo, ...]:
         manager = _new_manager()
         infos = [_builtin_info()]
         try:
-            _add(manager, BUILTIN_PLUGIN, infos[0])
+            _add(manager, _builtin_plugin(), infos[0])
             if autoload_enabled():
                 entry_points = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
                 for entry_point in sorted(entry_points, key=lambda ep: ep.name):
@@ -346,7 +384,7 @@ def unregister_plugin(name: str) -> None:
         _state.infos.remove(info)
         for kind in KINDS:
             registry = get_registry(kind)
-            registry._restore({n: e for n, e in registry._snapshot().items() if e.plugin != name})
+            registry.restore({n: e for n, e in registry.snapshot().items() if e.plugin != name})
 
 
 def reset_plugins() -> None:
@@ -357,7 +395,7 @@ def reset_plugins() -> None:
     with _state.lock:
         for kind in KINDS:
             registry = get_registry(kind)
-            registry._restore({n: e for n, e in registry._snapshot().items() if e.plugin is None})
+            registry.restore({n: e for n, e in registry.snapshot().items() if e.plugin is None})
         _state.manager = None
         _state.infos = []
 

@@ -1,34 +1,27 @@
-"""Named registries of modules, models, adapters and datasets, filled by plugins.
+"""The generic registry: names mapped to the classes or functions that build them.
 
-Four registries, one per kind (:data:`KINDS`), each a :class:`Registry`:
-
-- ``modules`` — ``nn.Module`` classes built from keyword arguments (``create_module("prn",
-  num_refined=256)``): ``prn``, ``mmf_gcn``, ``prgcn``, ``edge_conv``, ...;
-- ``models`` — what ``model.type`` of a run config names: factories called with the ``model``
-  section (plus ``num_objects`` / ``num_points`` from the data) that return a model keeping
-  the engine's contract (:func:`prgcn_modules.engine.build.check_trainable_model`);
-- ``adapters`` — host pipelines with PRN / MMF-GCN put in;
-- ``datasets`` — dataset readers and generators (``bop``, ``synthetic``).
-
-The library's own entries and every plugin's come through the same pluggy hooks
-(:mod:`prgcn_modules.hookspecs`); plugins are loaded on the first *lookup* (``get``,
-``create``, ``list``, ``in``, ...), never on import (:mod:`prgcn_modules.plugins`).
+:class:`Registry` is a strict name table in the style of mmengine's: a duplicate name raises
+:class:`~prgcn_modules.errors.DuplicateModuleError` naming both definitions (registering the
+very same object again under its name is a no-op); an unknown name raises
+:class:`~prgcn_modules.errors.UnknownModuleError` (a ``KeyError``) listing close matches.
+It knows nothing of plugins: the library's four registries (modules, models, adapters,
+datasets), which load the plugins on their first lookup, live in :mod:`prgcn_modules.plugins`
+with the loader.
 
 Example::
 
-    from prgcn_modules import create_module, list_modules, register_module
+    from prgcn_modules.registry import Registry
 
-    @register_module("my_block")
+    blocks = Registry("blocks")
+
+    @blocks.register_module("my_block")
     class MyBlock(torch.nn.Module): ...
 
-    block = create_module("my_block", width=64)
-    list_modules("edge*")            # ['edge_conv']
+    block = blocks.create("my_block", width=64)
+    blocks.list("my*")               # ['my_block']
 
 Names are non-empty and contain letters, digits and ``_ . + -`` (``dgcnn-baseline``,
-``densefusion+prn``). A name defined twice raises :class:`DuplicateModuleError` naming both
-definitions (registering the very same object again under its name is a no-op); an unknown
-name raises :class:`UnknownModuleError` (a ``KeyError``) listing close matches and the loaded
-plugins.
+``densefusion+prn``).
 """
 
 from __future__ import annotations
@@ -45,23 +38,7 @@ from typing import Any
 
 from .errors import DuplicateModuleError, InputError, UnknownModuleError
 
-__all__ = [
-    "KINDS",
-    "Registry",
-    "RegistryEntry",
-    "MODULES",
-    "MODELS",
-    "ADAPTERS",
-    "DATASETS",
-    "get_registry",
-    "register_module",
-    "create_module",
-    "list_modules",
-]
-
-#: The registry kinds, in the order plugins fill them.
-KINDS = ("modules", "models", "adapters", "datasets")
-"""The four kinds of registry: modules, models (``model.type``), adapters, datasets."""
+__all__ = ["Registry", "RegistryEntry", "registering_as", "snake_case"]
 
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+\-]*$")
 
@@ -129,15 +106,16 @@ class Registry:
     Args:
         kind: what it holds (``"modules"``, ``"models"``, ``"adapters"``, ``"datasets"``, or
             any word for a registry of your own); used in messages.
-        autoload: load the plugins (:func:`prgcn_modules.plugins.load_plugins`) before the
-            first lookup. The four library registries do; a registry of your own does not.
+
+    A subclass may load its entries late by overriding :meth:`load` (called before every
+    lookup) and add to the unknown-name message with :meth:`unknown_hint`: the library's
+    registries (:class:`prgcn_modules.plugins.PluginRegistry`) load the plugins that way.
     """
 
-    def __init__(self, kind: str, *, autoload: bool = False) -> None:
+    def __init__(self, kind: str) -> None:
         if not isinstance(kind, str) or not kind:
             raise InputError(f"kind must be a non-empty string; got {kind!r}")
         self.kind = kind
-        self.autoload = autoload
         self._entries: dict[str, RegistryEntry] = {}
 
     def __repr__(self) -> str:
@@ -212,11 +190,12 @@ class Registry:
 
     # -- lookups (load the plugins first) ---------------------------------------------------
 
-    def _load(self) -> None:
-        if self.autoload:
-            from .plugins import load_plugins
+    def load(self) -> None:
+        """Called before every lookup; nothing to load here (a subclass loads its plugins)."""
 
-            load_plugins()
+    def unknown_hint(self) -> str:
+        """Text added to the unknown-name message (``""`` here; a subclass names its plugins)."""
+        return ""
 
     def entry(self, name: str) -> RegistryEntry:
         """The :class:`RegistryEntry` of ``name``.
@@ -224,7 +203,7 @@ class Registry:
         Raises:
             UnknownModuleError: no such name; lists close matches and the loaded plugins.
         """
-        self._load()
+        self.load()
         entry = self._entries.get(name) if isinstance(name, str) else None
         if entry is None:
             raise UnknownModuleError(self._unknown_message(name))
@@ -242,23 +221,23 @@ class Registry:
         """The registered names matching the shell-style ``pattern`` (``"edge*"``), sorted."""
         if not isinstance(pattern, str):
             raise InputError(f"pattern must be a string such as 'edge*'; got {pattern!r}")
-        self._load()
+        self.load()
         return sorted(n for n in self._entries if fnmatch.fnmatchcase(n, pattern))
 
     def entries(self) -> list[RegistryEntry]:
         """Every entry, sorted by name."""
-        self._load()
+        self.load()
         return [self._entries[name] for name in sorted(self._entries)]
 
     def __contains__(self, name: object) -> bool:
-        self._load()
+        self.load()
         return name in self._entries
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.list())
 
     def __len__(self) -> int:
-        self._load()
+        self.load()
         return len(self._entries)
 
     def _unknown_message(self, name: object) -> str:
@@ -266,63 +245,19 @@ class Registry:
         close = difflib.get_close_matches(str(name), known, n=3, cutoff=0.5) if known else []
         hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
         registered = ", ".join(known) if known else "none"
-        text = f"no {self.kind} entry named {name!r}{hint}; registered: {registered}"
-        if self.autoload:
-            from .plugins import describe_loaded_plugins
+        return f"no {self.kind} entry named {name!r}{hint}; registered: {registered}" + (
+            self.unknown_hint()
+        )
 
-            text += (
-                f"; {describe_loaded_plugins()}; a plugin adds names through the "
-                "'prgcn_modules' entry-point group (docs/plugins.md)"
-            )
-        return text
+    # -- snapshots, for a loader's roll-back ----------------------------------------------
 
-    # -- snapshots, for the loader's roll-back --------------------------------------------
-
-    def _snapshot(self) -> dict[str, RegistryEntry]:
+    def snapshot(self) -> dict[str, RegistryEntry]:
+        """A copy of the entries (never loads): :meth:`restore` puts them back."""
         return dict(self._entries)
 
-    def _restore(self, snapshot: dict[str, RegistryEntry]) -> None:
+    def restore(self, snapshot: dict[str, RegistryEntry]) -> None:
+        """Replace the entries with ``snapshot`` (from :meth:`snapshot`)."""
         self._entries = dict(snapshot)
 
-
-MODULES = Registry("modules", autoload=True)
-"""The modules registry (``register_module`` / ``create_module`` / ``list_modules``)."""
-MODELS = Registry("models", autoload=True)
-"""The models registry: what a run config's ``model.type`` names."""
-ADAPTERS = Registry("adapters", autoload=True)
-"""The adapters registry: host wrappers (``attach`` functions)."""
-DATASETS = Registry("datasets", autoload=True)
-"""The datasets registry: readers and generators."""
-_REGISTRIES = {"modules": MODULES, "models": MODELS, "adapters": ADAPTERS, "datasets": DATASETS}
-
-
-def get_registry(kind: str) -> Registry:
-    """The library registry of ``kind``: one of :data:`KINDS`."""
-    registry = _REGISTRIES.get(kind)
-    if registry is None:
-        raise InputError(f"kind must be one of {list(KINDS)}; got {kind!r}")
-    return registry
-
-
-def register_module(
-    name: str | Callable[..., Any] | None = None,
-    *,
-    override: bool = False,
-    module: Callable[..., Any] | None = None,
-) -> Any:
-    """Register a module class in the ``modules`` registry (:meth:`Registry.register_module`)."""
-    return MODULES.register_module(name, override=override, module=module)
-
-
-def create_module(name: str, /, **kwargs: Any) -> Any:
-    """Build the module registered as ``name`` from keyword arguments (loads plugins first).
-
-    Raises:
-        UnknownModuleError: no module of that name; the message lists close matches.
-    """
-    return MODULES.create(name, **kwargs)
-
-
-def list_modules(pattern: str = "*") -> list[str]:
-    """The registered module names matching ``pattern`` (shell-style), sorted."""
-    return MODULES.list(pattern)
+    _snapshot = snapshot  # the names before snapshot/restore were public
+    _restore = restore

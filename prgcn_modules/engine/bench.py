@@ -51,14 +51,8 @@ def benchmark_training(
         ``{"samples_per_second", "seconds_per_step", "parts": {part: mean seconds per step},
         "batch_size", "steps", "threads", "device", "num_workers"}``.
     """
-    from .build import (
-        build_model,
-        ensure_dataset,
-        open_bop,
-        open_sample_dataset,
-        registered_batch_kind,
-        sample_collate,
-    )
+    from .datasets import ensure_dataset, open_bop, open_sample_dataset, sample_collate
+    from .models import build_model, registered_batch_kind
     from .seeding import seed_everything
     from .train import Trainer
 
@@ -94,8 +88,8 @@ def benchmark_training(
 
 
 def _measure(trainer, config, batch_size, steps, warmup, print_fn) -> dict[str, Any]:
-    from .build import model_type
     from .data import ResumableSampler, make_loader
+    from .models import model_type
     from .train import _move
 
     sampler = ResumableSampler(len(trainer.dataset), seed=config.train.seed)

@@ -1,47 +1,54 @@
-"""From a :class:`RunConfig` to the objects a run needs: dataset folder, datasets, model.
+"""The library's own plugin: the factories behind the built-in ``model.type`` names, and the
+built-in registrations of every registry (modules, models, adapters, datasets), made through
+the public hooks like any plugin's.
 
-- :func:`ensure_dataset` — ``data.root`` when given, else the synthetic dataset of
-  ``data.synth`` in the user's cache folder, generated on first use (rank 0 generates, the other
-  ranks wait);
-- :func:`open_sample_dataset` — a BOP split as an :class:`ObjectSampleDataset`;
-- :func:`object_metadata` — the object list saved in checkpoints (ids in class order, names,
-  diameters, symmetric flags, boxes, surface points to draw), so ``eval`` and ``infer`` need
-  nothing but the checkpoint and the images;
-- :func:`build_model` / :func:`load_trained_model` — the model ``model.type`` names in the
-  models registry (:mod:`prgcn_modules.registry`; default ``"prgcn"``), built from the rest of
-  the ``model`` section (for ``prgcn`` and ``dgcnn-baseline`` its keys are
-  :class:`prgcn_modules.nn.prgcn.PRGCNConfig` fields, validated with the same messages as the
-  rest of the config) and checked against the engine's model contract
-  (:func:`check_trainable_model`).
+:data:`BUILTIN_PLUGIN` is the ``builtin`` entry point of the ``prgcn_modules`` group; the
+loader (:mod:`prgcn_modules.plugins`) imports it by that name, as it does any plugin. This
+module sits above the rest of the engine, whose factories it registers.
+
+The run-config helpers that used to live here are in :mod:`prgcn_modules.engine.datasets` and
+:mod:`prgcn_modules.engine.models` (and are still importable from here).
 """
 
 from __future__ import annotations
 
-import hashlib
-import inspect
-import json
-import os
-from collections.abc import Mapping
-from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
-from ..errors import CheckpointError, ConfigError, InputError, PluginError, UnknownModuleError
-from .checkpoint import load_checkpoint, load_module_state
-from .config import (
-    DEFAULT_MODEL_TYPE,
-    DataConfig,
-    RunConfig,
-    SynthConfig,
-    config_from_dict,
-    validate_section,
+from ..errors import ConfigError
+from ..hookspecs import hookimpl
+from .config import validate_section
+from .datasets import (
+    BATCH_KINDS,
+    batch_kind,
+    default_cache_dir,
+    ensure_dataset,
+    object_metadata,
+    open_bop,
+    open_sample_dataset,
+    sample_collate,
+    synth_dataset_path,
 )
-from .distributed import DistContext, barrier
+from .models import (
+    INPUT_KEYS,
+    build_model,
+    check_trainable_model,
+    forward_batch,
+    load_trained_model,
+    model_config,
+    model_type,
+    registered_batch_kind,
+)
 
 __all__ = [
+    "build_prgcn",
+    "build_dgcnn_baseline",
+    "densefusion_factory",
+    "pvn3d_factory",
+    "BuiltinPlugin",
+    "BUILTIN_PLUGIN",
+    # re-exported: their homes are engine.datasets and engine.models
     "default_cache_dir",
     "synth_dataset_path",
     "ensure_dataset",
@@ -50,176 +57,16 @@ __all__ = [
     "object_metadata",
     "model_config",
     "model_type",
-    "build_prgcn",
-    "build_dgcnn_baseline",
-    "densefusion_factory",
-    "pvn3d_factory",
     "BATCH_KINDS",
     "batch_kind",
     "registered_batch_kind",
     "sample_collate",
     "check_trainable_model",
+    "INPUT_KEYS",
+    "forward_batch",
     "build_model",
     "load_trained_model",
 ]
-
-
-def default_cache_dir() -> Path:
-    """``$XDG_CACHE_HOME/prgcn_modules`` (or ``~/.cache/prgcn_modules``)."""
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "prgcn_modules"
-
-
-def synth_dataset_path(synth: SynthConfig) -> Path:
-    """The cache folder of the dataset ``synth`` describes (named by a hash of its settings and
-    of :data:`~prgcn_modules.data.synth.GENERATOR_VERSION`: a new generator never reuses an old
-    cache)."""
-    from ..data.synth import GENERATOR_VERSION
-
-    settings = {
-        "generator_version": GENERATOR_VERSION,
-        "num_scenes": synth.num_scenes,
-        "frames_per_scene": synth.frames_per_scene,
-        "seed": synth.seed,
-        "options": dict(sorted(synth.options.items())),
-    }
-    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
-    root = Path(synth.cache_dir) if synth.cache_dir else default_cache_dir()
-    return root / "datasets" / f"synth-{synth.num_scenes}x{synth.frames_per_scene}-{digest}"
-
-
-_CACHE_LOCK_WAIT_S = 3600.0
-"""How long a run waits for another process generating the same synthetic cache."""
-
-
-def ensure_dataset(
-    data: DataConfig, *, context: DistContext | None = None, progress: bool = True
-) -> Path:
-    """The dataset folder of a run, generating the synthetic one when ``data.root`` is None."""
-    if data.root is not None:
-        return Path(data.root).expanduser()
-    from ..data.synth import generate_dataset
-
-    context = context or DistContext()
-    path = synth_dataset_path(data.synth)
-    done = path / ".complete"
-    if context.is_main and not done.is_file():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        generate_dataset(
-            path,
-            num_scenes=data.synth.num_scenes,
-            frames_per_scene=data.synth.frames_per_scene,
-            seed=data.synth.seed,
-            progress=progress,
-            lock_wait=_CACHE_LOCK_WAIT_S,  # another run generating it: wait, then reuse
-            **data.synth.options,
-        )
-        from ..io import atomic_write_text
-
-        atomic_write_text(done, "generated by prgcn_modules.engine.build.ensure_dataset\n")
-    barrier(context)
-    return path
-
-
-def open_bop(root: str | os.PathLike[str], split: str, data: DataConfig):
-    """A :class:`prgcn_modules.data.bop.BopDataset` of ``split`` with the config's preset/scenes."""
-    from ..data.bop import BopDataset
-
-    return BopDataset(root, split, preset=data.preset, scene_ids=data.scene_ids)
-
-
-def open_sample_dataset(bop, data: DataConfig, *, train: bool, seed: int, kind: str = "object"):
-    """The samples a model of batch ``kind`` eats (:data:`BATCH_KINDS`) from a BOP split.
-
-    ``"object"``: object samples (:class:`~prgcn_modules.data.samples.ObjectSampleDataset`),
-    augmented for training, plain for evaluation. ``"scene"``: one scene sample per frame
-    (:class:`~prgcn_modules.data.scene.SceneSampleDataset`, ``data.n_scene`` points, FPS
-    keypoints cached beside ``models_info.json``; no augmentation).
-    """
-    from ..data.samples import ObjectSampleDataset
-
-    if _check_kind(kind) == "scene":
-        from ..data.scene import SceneSampleDataset
-
-        return SceneSampleDataset(bop, n_scene=data.n_scene, seed=seed)
-
-    return ObjectSampleDataset(
-        bop,
-        num_points=data.num_points,
-        num_model_points=data.num_model_points,
-        num_gt_points=data.num_gt_points,
-        augment=train and data.augment,
-        seed=seed,
-        **data.sample_options,
-    )
-
-
-def object_metadata(bop, *, num_points: int = 500, seed: int = 0) -> dict[str, Any]:
-    """The dataset's objects in class-index order, as checkpoint-ready plain values/tensors.
-
-    Keys: ``obj_ids``, ``names``, ``diameters`` (m), ``symmetric``, ``min_corner`` and
-    ``extents`` ((O, 3) m, the models_info box), ``points`` ((O, num_points, 3) float32 object
-    frame surface samples, m — for drawing and for ADD in ``infer``).
-    """
-    from ..data.meshes_io import sample_surface_points
-
-    models = [bop.models[obj_id] for obj_id in bop.obj_ids]
-    points = np.stack(
-        [
-            sample_surface_points(model.mesh, num_points, seed=np.random.default_rng([seed, o]))
-            for o, model in zip(bop.obj_ids, models, strict=True)
-        ]
-    )
-    return {
-        "obj_ids": [int(o) for o in bop.obj_ids],
-        "names": [str(m.name) for m in models],
-        "diameters": [float(m.diameter) for m in models],
-        "symmetric": [bool(m.symmetric) for m in models],
-        "min_corner": torch.tensor(np.stack([m.min_corner for m in models]), dtype=torch.float32),
-        "extents": torch.tensor(np.stack([m.extents for m in models]), dtype=torch.float32),
-        "points": torch.from_numpy(points.astype(np.float32)),
-    }
-
-
-def model_type(model: Mapping[str, Any]) -> str:
-    """``model.type`` of a ``model`` section: the models-registry name (default ``"prgcn"``)."""
-    name = model.get("type", DEFAULT_MODEL_TYPE)
-    if not isinstance(name, str) or not name:
-        raise ConfigError(
-            f"config key 'model.type' must be a model name such as 'prgcn'; got {name!r}"
-        )
-    return name
-
-
-def _with_data_sizes(
-    model: Mapping[str, Any], *, num_objects: int, num_points: int
-) -> tuple[dict[str, Any], set[str]]:
-    """The ``model`` section less ``type``, plus the data's sizes; also the keys the data gave."""
-    section = {key: value for key, value in model.items() if key != "type"}
-    given = set()
-    for key, value in (("num_objects", num_objects), ("num_points", num_points)):
-        if key in section:
-            if int(section[key]) != value:
-                raise ConfigError(
-                    f"model.{key} is {section[key]} but the data gives {value}; leave it out"
-                )
-        else:
-            given.add(key)
-        section[key] = value
-    return section, given
-
-
-def model_config(model: Mapping[str, Any], *, num_objects: int, num_points: int):
-    """The :class:`PRGCNConfig` of a run: the ``model`` section plus the dataset's sizes.
-
-    ``num_objects`` comes from the dataset and ``num_points`` from ``data.num_points`` unless
-    the section sets them; a section that contradicts the data is a ConfigError. ``type`` is
-    not a PRGCNConfig field and is left out.
-    """
-    from ..nn.prgcn import PRGCNConfig
-
-    section, _ = _with_data_sizes(model, num_objects=num_objects, num_points=num_points)
-    return validate_section(PRGCNConfig, section, "model")
 
 
 def build_prgcn(**options: Any) -> torch.nn.Module:
@@ -289,281 +136,67 @@ def pvn3d_factory(variant: str):
     return build
 
 
-#: What a model eats: ``"object"`` (one cropped object per sample, the default) or ``"scene"``
-#: (one whole frame per sample: PVN3D-style hosts). A model (and its registry factory) says
-#: which with a ``batch_kind`` attribute.
-BATCH_KINDS = ("object", "scene")
+class BuiltinPlugin:
+    """The library's own registrations, made through the public hooks like any plugin's."""
 
-
-def _check_kind(kind: Any, name: str = "batch_kind") -> str:
-    if kind not in BATCH_KINDS:
-        raise PluginError(f"{name} must be one of {list(BATCH_KINDS)}; got {kind!r}")
-    return kind
-
-
-def batch_kind(model: Any) -> str:
-    """``model.batch_kind`` (default ``"object"``): the samples the engine feeds the model."""
-    return _check_kind(getattr(model, "batch_kind", "object"), f"{type(model).__name__}.batch_kind")
-
-
-def registered_batch_kind(config: RunConfig) -> str:
-    """The batch kind of ``config.model.type``'s registry factory (its ``batch_kind``
-    attribute, default ``"object"``), known before the model is built."""
-    from ..registry import get_registry
-
-    entry = get_registry("models").entry(model_type(config.model))
-    return _check_kind(getattr(entry.obj, "batch_kind", "object"), f"{entry.name}.batch_kind")
-
-
-def sample_collate(kind: str):
-    """The collate function of a batch kind: ``collate`` (object) or ``collate_scenes``."""
-    if _check_kind(kind) == "scene":
-        from ..data.scene import collate_scenes
-
-        return collate_scenes
-    from ..data.samples import collate
-
-    return collate
-
-
-def _scene_contract_problems(model: Any) -> list[str]:
-    problems = []
-    for method, call in (
-        ("forward_batch", "forward_batch(batch)"),
-        ("loss", "loss(output, batch)"),
-        ("estimate_poses", "estimate_poses(output, batch)"),
-    ):
-        if not callable(getattr(model, method, None)):
-            problems.append(f"it is a scene model but has no method {call}")
-    for attribute in ("prn", "discriminator"):
-        if getattr(model, attribute, None) is not None:
-            problems.append(
-                f"it is a scene model but its {attribute} is not None (the PRN phases train "
-                "on object points; a scene model has none)"
-            )
-    return problems
-
-
-def check_trainable_model(model: Any, *, name: str = "model", where: str = "") -> None:
-    """Raise PluginError unless ``model`` keeps the engine's model contract (statically).
-
-    The contract (:class:`prgcn_modules.engine.train.TrainableModel`, docs/plugins.md): an
-    ``nn.Module`` whose ``forward`` takes ``(rgb_crop, choose, points, obj_index,
-    crop_sizes=...)`` (:func:`forward_batch`) and returns an output with ``rotation``
-    ``(B, 3, 3)``, ``translation`` ``(B, 3)``, ``confidence`` ``(B, N)`` and ``refined`` (a
-    PRNOutput or None); a ``loss(output, batch)`` returning a NamedTuple with ``total`` and
-    ``pose``; ``prn`` (a module or None) — when a module, also ``prn_loss(prn_output,
-    batch)``; ``discriminator`` (a module or None) — when a module, also
-    ``discriminator_loss(refined, batch)``. A scene model (``batch_kind = "scene"``) instead
-    has ``forward_batch(batch)``, ``loss(output, batch)`` and ``estimate_poses(output,
-    batch)`` (an :class:`~prgcn_modules.adapters.pvn3d.InstancePoses`), and no ``prn`` or
-    ``discriminator``. What is checked here: the type, the forward signature (object models)
-    and the attributes; the outputs are the model's to get right.
-
-    Args:
-        model: what a models-registry factory returned.
-        name: the ``model.type`` it was built for, for the message.
-        where: where the factory is defined and who registered it, for the message.
-    """
-    problems = []
-    kind = getattr(model, "batch_kind", "object")
-    if not isinstance(model, torch.nn.Module):
-        problems.append(f"it is a {type(model).__name__}, not a torch.nn.Module")
-    elif kind not in BATCH_KINDS:
-        problems.append(f"its batch_kind is {kind!r}, not one of {list(BATCH_KINDS)}")
-    elif kind == "scene":
-        problems += _scene_contract_problems(model)
-    else:
-        try:
-            inspect.signature(model.forward).bind(*INPUT_KEYS, crop_sizes=None)
-        except TypeError as error:
-            problems.append(
-                "its forward cannot be called as forward(rgb_crop, choose, points, obj_index, "
-                f"crop_sizes=...): {error}"
-            )
-        except ValueError:  # a builtin without a signature: let the call decide
-            pass
-        if not callable(getattr(model, "loss", None)):
-            problems.append("it has no method loss(output, batch)")
-        prn = getattr(model, "prn", None)
-        if prn is not None:
-            if not callable(prn):
-                problems.append(f"its prn is a {type(prn).__name__}, neither a module nor None")
-            if not callable(getattr(model, "prn_loss", None)):
-                problems.append("it has a prn but no method prn_loss(prn_output, batch)")
-        discriminator = getattr(model, "discriminator", None)
-        if discriminator is not None:
-            if not isinstance(discriminator, torch.nn.Module):
-                problems.append(
-                    f"its discriminator is a {type(discriminator).__name__}, neither a "
-                    "module nor None"
-                )
-            if not callable(getattr(model, "discriminator_loss", None)):
-                problems.append(
-                    "it has a discriminator but no method discriminator_loss(refined, batch)"
-                )
-    if problems:
-        source = f" ({where})" if where else ""
-        raise PluginError(
-            f"model.type {name!r}{source} does not keep the engine's model contract: "
-            + "; ".join(problems)
-            + ". See docs/plugins.md, 'The model contract'"
+    @hookimpl
+    def prgcn_register_modules(self, registry):
+        from ..nn import (
+            DGCNN,
+            MMFGCN,
+            PRGCN,
+            PRN,
+            CoordinateHead,
+            EdgeConv,
+            PointDiscriminator,
+            PoseHead,
+            ResNet18Backbone,
+            TextureEncoder,
         )
 
+        for name, cls in (
+            ("prn", PRN),
+            ("mmf_gcn", MMFGCN),
+            ("prgcn", PRGCN),
+            ("edge_conv", EdgeConv),
+            ("texture_encoder", TextureEncoder),
+            ("resnet18_backbone", ResNet18Backbone),
+            ("pose_head", PoseHead),
+            ("coordinate_head", CoordinateHead),
+            ("point_discriminator", PointDiscriminator),
+            ("dgcnn", DGCNN),
+        ):
+            registry.register_module(name, module=cls)
 
-#: The collated batch's keys a PRGCN-like model is called with (positional), then
-#: ``crop_size`` as the ``crop_sizes`` keyword (see :func:`forward_batch`).
-INPUT_KEYS = ("rgb_crop", "choose", "points", "obj_index")
+    @hookimpl
+    def prgcn_register_models(self, registry):
+        from ..adapters.densefusion import VARIANTS
 
+        registry.register_module("prgcn", module=build_prgcn)
+        registry.register_module("dgcnn-baseline", module=build_dgcnn_baseline)
+        for variant in VARIANTS:  # the DenseFusion-style host and its Table 6 variants
+            registry.register_module(variant, module=densefusion_factory(variant))
+        from ..adapters.pvn3d import VARIANTS as PVN3D_VARIANTS
 
-def forward_batch(model: Any, batch: Mapping[str, torch.Tensor]) -> Any:
-    """``model(rgb_crop, choose, points, obj_index, crop_sizes=crop_size)`` on a collated batch.
+        for variant in PVN3D_VARIANTS:  # the PVN3D-style host (scene models), Table 6
+            registry.register_module(variant, module=pvn3d_factory(variant))
 
-    Every engine call site runs the model through this, so each crop's valid size
-    (``batch["crop_size"]`` ``(B, 2)``, from :func:`prgcn_modules.data.samples.collate`) reaches
-    the texture encoder and a sample's output does not depend on the padding its batch-mates
-    impose. A batch without ``crop_size`` passes ``crop_sizes=None`` (the whole crop valid).
-    A scene model (``batch_kind = "scene"``) is called as ``model.forward_batch(batch)``.
-    """
-    if getattr(model, "batch_kind", "object") == "scene":
-        return model.forward_batch(batch)
-    return model(*(batch[key] for key in INPUT_KEYS), crop_sizes=batch.get("crop_size"))
+    @hookimpl
+    def prgcn_register_adapters(self, registry):
+        # The built-in adapters: each name builds the wrapped host (``attach(host, ...)``).
+        from ..adapters import densefusion, pvn3d
 
+        registry.register_module("densefusion", module=densefusion.attach)
+        registry.register_module("pvn3d", module=pvn3d.attach)
 
-def build_model(
-    config: RunConfig, *, num_objects: int, texture_weights: bool = True
-) -> torch.nn.Module:
-    """The model ``config.model.type`` names, built from the ``model`` section.
+    @hookimpl
+    def prgcn_register_datasets(self, registry):
+        from ..data.bop import BopDataset
+        from ..data.synth import generate_dataset
 
-    The models-registry entry (built-ins ``prgcn`` and ``dgcnn-baseline``, or a plugin's) is
-    called with the section's other keys as keyword arguments, plus ``num_objects`` (from the
-    dataset) and ``num_points`` (``data.num_points``) unless the factory takes neither (and no
-    ``**kwargs``). Weights come from torch's generator: seed first. ``model.texture_weights``
-    (a path, any model type) is not passed on: a torchvision ResNet-18 ``state_dict`` file
-    loaded into the model's TextureEncoder(s) after building
-    (:func:`~prgcn_modules.nn.texture.load_texture_weights`), unless ``texture_weights`` is
-    False (a checkpoint's weights follow).
-
-    Raises:
-        UnknownModuleError: no model of that name (lists close matches and the plugins).
-        ConfigError: the section contradicts the data, or holds a key the factory does not take.
-        PluginError: the built model does not keep the engine's contract
-            (:func:`check_trainable_model`).
-    """
-    from ..registry import get_registry
-
-    name = model_type(config.model)
-    entry = get_registry("models").entry(name)
-    options, from_data = _with_data_sizes(
-        config.model, num_objects=num_objects, num_points=config.data.num_points
-    )
-    weights_path = options.pop("texture_weights", None)
-    if weights_path is not None and not isinstance(weights_path, str | os.PathLike):
-        raise ConfigError(
-            f"model.texture_weights must be the path of a ResNet-18 state_dict file; got "
-            f"{weights_path!r}"
-        )
-    try:
-        parameters = inspect.signature(entry.obj).parameters.values()
-    except (TypeError, ValueError):  # no signature to read: pass everything
-        parameters = None
-    if parameters is not None:
-        accepted = {p.name for p in parameters if p.kind is not inspect.Parameter.VAR_POSITIONAL}
-        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
-            for key in from_data - accepted:
-                del options[key]
-            unknown = sorted(set(options) - accepted)
-            if unknown:
-                import difflib
-
-                hints = []
-                for key in unknown:
-                    close = difflib.get_close_matches(key, sorted(accepted), n=1)
-                    hint = f" (did you mean model.{close[0]}?)" if close else ""
-                    hints.append(f"model.{key}{hint}")
-                raise ConfigError(
-                    f"model.type {name!r} ({entry.describe()}) does not take "
-                    f"{', '.join(hints)}; it takes {', '.join(sorted(accepted)) or 'no keys'}"
-                )
-    model = entry.obj(**options)
-    check_trainable_model(model, name=name, where=entry.describe())
-    if weights_path is not None and texture_weights:
-        from ..nn.texture import load_texture_weights
-
-        try:
-            load_texture_weights(model, weights_path)
-        except InputError as error:
-            raise ConfigError(f"model.{error} (model.type {name!r})") from error
-    return model
+        registry.register_module("bop", module=BopDataset)
+        registry.register_module("synthetic", module=generate_dataset)
 
 
-def _legacy_translation(config: RunConfig, weights: Mapping[str, Any]) -> RunConfig:
-    """A coordinate-head PR-GCN saved before the per-point translation votes (2026-12-21) has
-    no ``model.translation`` and no vote weights: it was a ``"fit"`` model, and loads as one
-    (the new default, ``"offset"``, would miss the ``head.translation_head`` weights)."""
-    model = config.model
-    if (
-        model.get("type", DEFAULT_MODEL_TYPE) == "prgcn"
-        and model.get("head") == "coordinates"
-        and "translation" not in model
-        and isinstance(weights, Mapping)
-        and not any("translation_head." in str(key) for key in weights)
-    ):
-        return replace(config, model={**model, "translation": "fit"})
-    return config
-
-
-# The PVN3D-style host's CPU sizing before it had these keys (2026-12-22): PVN3D's own widths
-# and radii, and the output stride 8 of its RGB branch.
-_PVN3D_LEGACY = {
-    "radius_scale": 1.0,
-    "head_channels": [1024, 512],
-    "texture_output_stride": 8,
-    "colour_skip": False,
-}
-
-
-def _legacy_pvn3d(config: RunConfig, weights: Mapping[str, Any]) -> RunConfig:
-    """A PVN3D-style model saved before ``radius_scale``, ``head_channels``,
-    ``texture_output_stride`` and ``colour_skip`` existed was built with PVN3D's values of them
-    (1024-wide heads), and loads with those (today's CPU defaults would not fit its
-    weights)."""
-    model = config.model
-    head = weights.get("net.seg_head.0.weight") if isinstance(weights, Mapping) else None
-    if (
-        str(model.get("type")) in ("pvn3d", "pvn3d+mmfgcn")
-        and not any(key in model for key in _PVN3D_LEGACY)
-        and head is not None
-        and int(head.shape[0]) == _PVN3D_LEGACY["head_channels"][0]
-    ):
-        return replace(config, model={**model, **_PVN3D_LEGACY})
-    return config
-
-
-def load_trained_model(
-    path: str | os.PathLike[str], *, device: torch.device | str = "cpu"
-) -> tuple[torch.nn.Module, dict[str, Any], RunConfig]:
-    """A model, its checkpoint content and run config from a checkpoint or exported model.
-
-    Raises:
-        CheckpointError: the file is not sound, lacks the config or the object list, or its
-            weights do not fit the config's model.
-    """
-    path = Path(path)
-    state = load_checkpoint(path, required=("model", "config", "objects"))
-    try:
-        config = config_from_dict(RunConfig, state["config"])
-    except ConfigError as error:
-        raise CheckpointError(f"checkpoint {path} holds an unusable config: {error}") from error
-    config = _legacy_pvn3d(_legacy_translation(config, state["model"]), state["model"])
-    objects = state["objects"]
-    try:
-        model = build_model(config, num_objects=len(objects["obj_ids"]), texture_weights=False)
-    except UnknownModuleError as error:
-        raise CheckpointError(
-            f"checkpoint {path} holds a model.type that is not registered: {error}. "
-            "Install the plugin that provides it"
-        ) from error
-    load_module_state(model, state["model"], name="model", source=path)
-    model.to(device).eval()
-    return model, state, config
+BUILTIN_PLUGIN = BuiltinPlugin()
+"""The built-in plugin object (also declared as the ``builtin`` entry point)."""

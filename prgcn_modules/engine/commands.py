@@ -157,9 +157,9 @@ def _resolve_model_file(path: Path) -> Path:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    from .build import load_trained_model
     from .config import apply_overrides, config_from_dict, config_to_dict
     from .evaluate import run_evaluation
+    from .models import load_trained_model
     from .runlog import write_run_info
 
     model_file = _resolve_model_file(args.checkpoint)
@@ -411,9 +411,9 @@ def _configure_bench(parser: argparse.ArgumentParser) -> None:
 
 def _run_bench(args: argparse.Namespace) -> int:
     from .bench import benchmark_scripts, benchmark_training, run_scripts
-    from .build import model_type
     from .config import load_config
     from .demo import DEMO_CONFIG
+    from .models import model_type
 
     base = {key: value for key, value in DEMO_CONFIG.items() if key != "train"}
     without_model = {key: value for key, value in base.items() if key != "model"}

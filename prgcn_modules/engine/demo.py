@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from ..io import atomic_write_text
-from .build import ensure_dataset, synth_dataset_path
 from .config import RunConfig, cpu_has_native_bf16, load_config
+from .datasets import ensure_dataset, synth_dataset_path
 from .runlog import format_seconds, format_table
 
 __all__ = ["DEMO_CONFIG", "QUICK_CONFIG", "DemoResult", "demo_config", "run_demo"]

@@ -67,8 +67,8 @@ from ..report import (
 )
 from .baseline import baseline_predictor
 from .bop19 import Bop19Report, eval_model_points, score_bop19
-from .build import INPUT_KEYS, forward_batch
 from .config import EvalConfig, detections_path, segmenter_path
+from .models import INPUT_KEYS, forward_batch
 from .refinement import (
     RefinementReport,
     build_refinement_report,
@@ -1326,7 +1326,7 @@ def load_segmenter(
     """
     from ..adapters.pvn3d import PVN3DPoseModel, segment_frame
     from ..errors import ConfigError
-    from .build import load_trained_model
+    from .models import load_trained_model
 
     path = Path(path)
     file = path / "model.pt" if path.is_dir() else path
@@ -1440,8 +1440,8 @@ def run_evaluation(
         missing_ok: a missing split prints a note and returns None instead of raising.
     """
     from ..errors import ConfigError
-    from .build import batch_kind, ensure_dataset, open_bop, open_sample_dataset, sample_collate
     from .data import ResumableSampler, SafeDataset, make_loader
+    from .datasets import batch_kind, ensure_dataset, open_bop, open_sample_dataset, sample_collate
 
     split = split or config.data.eval_split
     root = Path(dataset_root) if dataset_root is not None else ensure_dataset(config.data)

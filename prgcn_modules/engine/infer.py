@@ -403,7 +403,7 @@ def estimate_poses(
     """
     from ..data.samples import SampleStats, collate, make_object_sample
     from ..metrics import add, add_s
-    from .build import batch_kind
+    from .datasets import batch_kind
     from .evaluate import model_predictor
 
     if batch_kind(model) == "scene":
@@ -775,7 +775,8 @@ def run_inference(
             model with a segmenter; a segmenter whose objects differ from the model's.
         ShapeError: rgb, depth and the masks differ in size.
     """
-    from .build import batch_kind, load_trained_model
+    from .datasets import batch_kind
+    from .models import load_trained_model
     from .pictures import write_png
 
     check_writable_folder(output_dir, what="output folder")

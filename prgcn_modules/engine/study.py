@@ -678,7 +678,7 @@ class StudyResult:
 
 
 def _registered_models() -> set[str]:
-    from ..registry import get_registry
+    from ..plugins import get_registry
 
     return set(get_registry("models").list())
 
@@ -796,8 +796,8 @@ def _metrics(row: Any, names: Sequence[str]) -> dict[str, float]:
 
 def _evaluate_reused(config: RunConfig, source_dir: Path, run_dir: Path, print_fn) -> Any:
     """Evaluate the trained model in ``source_dir`` with ``config``'s eval section."""
-    from .build import load_trained_model
     from .evaluate import run_evaluation
+    from .models import load_trained_model
 
     model, state, _trained = load_trained_model(source_dir / "model.pt")
     save_config(config, run_dir / "config.yaml")  # what this evaluation used
@@ -813,8 +813,8 @@ def _evaluate_reused(config: RunConfig, source_dir: Path, run_dir: Path, print_f
 def _finding(config: RunConfig, evaluation: Any) -> tuple[float | None, float | None]:
     """``(found rate, mask IoU)`` in percent of one evaluation: for a scene model or an object
     model on a segmenter's masks (None, None for ground-truth masks, where nothing is found)."""
-    from .build import registered_batch_kind
     from .config import segmenter_path
+    from .models import registered_batch_kind
 
     iou = getattr(evaluation, "mask_iou", None)
     mask_iou = None if iou is None else float(iou) * 100.0

@@ -51,7 +51,6 @@ from torch.nn.parallel import DistributedDataParallel
 
 from ..errors import CheckpointError, ConfigError, DatasetError, PluginError, PrgcnError
 from ..io import LOCK_FILE, FolderLock
-from .build import forward_batch
 from .checkpoint import (
     CheckpointManager,
     check_resume_config,
@@ -69,6 +68,7 @@ from .distributed import (
     broadcast_object,
     resolve_device,
 )
+from .models import forward_batch
 from .runlog import MetricsLog, Progress, TensorBoardSink, format_seconds, format_table
 from .seeding import capture_rng_state, restore_rng_state
 
@@ -1037,7 +1037,7 @@ def _validation(
     from dataclasses import replace
 
     from .baseline import baseline_predictor
-    from .build import open_bop, open_sample_dataset, sample_collate
+    from .datasets import open_bop, open_sample_dataset, sample_collate
     from .evaluate import (
         _remap_obj_index,
         evaluate_model,
@@ -1144,17 +1144,16 @@ def run_training(
     Returns:
         ``(TrainSummary, EvaluationResult | None)``.
     """
-    from .build import (
+    from .datasets import (
         batch_kind,
-        build_model,
         ensure_dataset,
         object_metadata,
         open_bop,
         open_sample_dataset,
-        registered_batch_kind,
         sample_collate,
     )
     from .distributed import init_distributed, shutdown_distributed
+    from .models import build_model, registered_batch_kind
     from .runlog import write_run_info
     from .seeding import seed_everything
 

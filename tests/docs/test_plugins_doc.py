@@ -12,8 +12,7 @@ import pytest
 import torch
 
 from prgcn_modules import hookspecs
-from prgcn_modules.plugins import DISABLE_AUTOLOAD_ENV, ENTRY_POINT_GROUP, reset_plugins
-from prgcn_modules.registry import KINDS
+from prgcn_modules.plugins import DISABLE_AUTOLOAD_ENV, ENTRY_POINT_GROUP, KINDS, reset_plugins
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "plugins.md"
 BLOCK = re.compile(r"```python\n(.*?)```", re.S)

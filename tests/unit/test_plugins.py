@@ -14,9 +14,11 @@ import torch
 import prgcn_modules
 from prgcn_modules import hookimpl, hookspecs, plugins
 from prgcn_modules.cli import main
+from prgcn_modules.engine.build import BUILTIN_PLUGIN
 from prgcn_modules.errors import DuplicateModuleError, PluginError
 from prgcn_modules.plugins import (
-    BUILTIN_PLUGIN,
+    KINDS,
+    get_registry,
     load_plugins,
     loaded_plugins,
     plugin_manager,
@@ -24,7 +26,6 @@ from prgcn_modules.plugins import (
     reset_plugins,
     unregister_plugin,
 )
-from prgcn_modules.registry import KINDS, get_registry
 
 BUILTIN_NAMES = {
     "modules": [

@@ -7,17 +7,16 @@ import torch
 
 import prgcn_modules
 from prgcn_modules.errors import DuplicateModuleError, InputError, UnknownModuleError
-from prgcn_modules.plugins import reset_plugins
-from prgcn_modules.registry import (
+from prgcn_modules.plugins import (
     KINDS,
     MODULES,
-    Registry,
     create_module,
     get_registry,
     list_modules,
     register_module,
-    snake_case,
+    reset_plugins,
 )
+from prgcn_modules.registry import Registry, snake_case
 
 
 @pytest.fixture(autouse=True)

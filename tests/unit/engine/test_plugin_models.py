@@ -25,8 +25,7 @@ from tiny_run import prgcn_command
 from prgcn_modules import create_module
 from prgcn_modules.engine.build import load_trained_model
 from prgcn_modules.errors import CheckpointError
-from prgcn_modules.plugins import loaded_plugins, reset_plugins
-from prgcn_modules.registry import get_registry
+from prgcn_modules.plugins import get_registry, loaded_plugins, reset_plugins
 
 PLUGIN_MODULE = "toy_prgcn_plugin"
 

@@ -14,8 +14,7 @@ from prgcn_modules.integrations.mmengine import register_into
 import prgcn_modules
 from prgcn_modules import hookimpl
 from prgcn_modules.errors import DuplicateModuleError, InputError, UnknownModuleError
-from prgcn_modules.plugins import register_plugin, reset_plugins
-from prgcn_modules.registry import get_registry
+from prgcn_modules.plugins import get_registry, register_plugin, reset_plugins
 
 
 @pytest.fixture(autouse=True)

@@ -16,8 +16,8 @@ from prgcn_modules.integrations.pluggy_host import (
 import prgcn_modules
 from prgcn_modules import hookimpl, hookspecs
 from prgcn_modules.errors import InputError
-from prgcn_modules.plugins import register_plugin, reset_plugins
-from prgcn_modules.registry import KINDS, Registry, get_registry
+from prgcn_modules.plugins import KINDS, get_registry, register_plugin, reset_plugins
+from prgcn_modules.registry import Registry
 
 
 @pytest.fixture(autouse=True)
