@@ -1028,7 +1028,7 @@ class AdaptedDenseFusion(nn.Module):
         Raises:
             CheckpointError: keys or shapes differ (the message lists them).
         """
-        from prgcn_modules.engine.checkpoint import load_module_state
+        from prgcn_modules.nn.state import load_module_state
 
         source = "<state dict>"
         if isinstance(state_dict, (str, Path)):

@@ -4,8 +4,8 @@
 :class:`torch.export.ExportedProgram`; :func:`export_onnx` converts one to ONNX
 (``torch.onnx.export(..., dynamo=True)``); :func:`save_export` writes either file atomically
 and returns its :class:`ExportSignature`; :func:`load_export` runs a written file again
-(``torch.export.load`` or an ``onnxruntime`` session) on named inputs; :func:`export_run`
-is ``prgcn export RUN --format pt2|onnx``.
+(``torch.export.load`` or an ``onnxruntime`` session) on named inputs. Exporting a trained
+run (``prgcn export RUN --format pt2|onnx``) is :func:`prgcn_modules.engine.export.export_run`.
 
 What is recorded:
 
@@ -62,7 +62,6 @@ __all__ = [
     "export_onnx",
     "save_export",
     "load_export",
-    "export_run",
 ]
 
 #: File formats of :func:`save_export`: ``pt2`` (``torch.export.save``) and ``onnx``.
@@ -441,31 +440,3 @@ def _check_names(inputs: Mapping[str, torch.Tensor], names: Sequence[str], path:
         )
     for name in names:
         check_tensor(inputs[name], name)
-
-
-# -- prgcn export -----------------------------------------------------------------------------
-
-
-def export_run(
-    run: str | os.PathLike[str],
-    *,
-    format: str = "onnx",
-    output: str | os.PathLike[str] | None = None,
-    crop_size: tuple[int, int] = (64, 64),
-    dynamic_batch: bool = True,
-) -> ExportResult:
-    """``prgcn export``: the trained PR-GCN of a run folder or checkpoint (what ``prgcn eval``
-    takes) exported to ``output`` (default ``model.pt2`` / ``model.onnx`` beside the weights).
-
-    The example inputs have the run's ``num_points`` and a ``crop_size`` crop (``H × W``,
-    static in the export: resize crops to it before calling the exported model).
-    """
-    from .engine.build import load_trained_model
-    from .engine.commands import _resolve_model_file
-
-    format = check_choice(format, "format", EXPORT_FORMATS)
-    model_file = _resolve_model_file(Path(run))
-    model, _, _ = load_trained_model(model_file)
-    target = Path(output) if output is not None else model_file.with_name(f"model.{format}")
-    inputs = example_inputs(model, crop_size=crop_size)
-    return save_export(model, target, format=format, inputs=inputs, dynamic_batch=dynamic_batch)

@@ -31,6 +31,7 @@ import torch
 
 from ..errors import CheckpointError, ConfigError
 from ..io import atomic_open
+from ..nn.state import load_module_state
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -43,6 +44,7 @@ __all__ = [
     "RESUME_MAY_CHANGE",
     "resume_config_changes",
     "check_resume_config",
+    "resolve_model_file",
 ]
 
 CHECKPOINT_FORMAT = "prgcn_modules.checkpoint"
@@ -179,47 +181,6 @@ def load_checkpoint(
             f"(it holds {', '.join(sorted(map(str, state)))})"
         )
     return state
-
-
-def load_module_state(
-    module: torch.nn.Module, state_dict: Mapping[str, Any], *, name: str, source: str | Path
-) -> None:
-    """``module.load_state_dict(state_dict)`` (strict); a CheckpointError says what differs.
-
-    Args:
-        module: the module to fill.
-        state_dict: its saved state.
-        name: what the module is, for the message (``"model"``, ``"discriminator"``).
-        source: the checkpoint path, for the message.
-
-    A module with an ``upgrade_state_dict(state_dict)`` method (e.g. the DenseFusion-style
-    model, whose refiner schedule buffers are newer than some checkpoints) gets to fill in
-    what an older state lacks before the keys are compared.
-    """
-    upgrade = getattr(module, "upgrade_state_dict", None)
-    if callable(upgrade):
-        state_dict = upgrade(state_dict)
-    own = module.state_dict()
-    missing = sorted(set(own) - set(state_dict))
-    unexpected = sorted(set(state_dict) - set(own))
-    mismatched = [
-        f"{key}: saved {tuple(state_dict[key].shape)}, model {tuple(own[key].shape)}"
-        for key in sorted(set(own) & set(state_dict))
-        if isinstance(state_dict[key], torch.Tensor) and state_dict[key].shape != own[key].shape
-    ]
-    if missing or unexpected or mismatched:
-        parts = []
-        if missing:
-            parts.append(f"missing keys {missing[:5]}{' ...' if len(missing) > 5 else ''}")
-        if unexpected:
-            parts.append(f"unexpected keys {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}")
-        if mismatched:
-            parts.append(f"shape mismatches {mismatched[:5]}")
-        raise CheckpointError(
-            f"checkpoint {source} does not match this {name}: {'; '.join(parts)}; "
-            "was it written with another model config?"
-        )
-    module.load_state_dict(state_dict)
 
 
 _NAME = re.compile(r"^(?P<prefix>.+)-(?P<step>\d{9})\.pt$")
@@ -428,3 +389,22 @@ def check_resume_config(
             "the output and where it runs may change on resume; restore these values, or "
             "start a new run in another folder"
         )
+
+
+def resolve_model_file(path: str | os.PathLike[str]) -> Path:
+    """The model file of what ``prgcn eval`` / ``export`` take: a run folder (its ``model.pt``,
+    else its newest sound checkpoint), or a file as given.
+
+    Raises:
+        CheckpointError: a folder with neither a ``model.pt`` nor a sound checkpoint.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if (path / "model.pt").is_file():
+            return path / "model.pt"
+        folder = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+        found = CheckpointManager(folder).resolve_resume("auto")
+        if found is None:
+            raise CheckpointError(f"no model.pt and no sound checkpoint in {path}")
+        return found
+    return path

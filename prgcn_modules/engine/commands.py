@@ -140,29 +140,14 @@ def _configure_eval(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _resolve_model_file(path: Path) -> Path:
-    if path.is_dir():
-        if (path / "model.pt").is_file():
-            return path / "model.pt"
-        from .checkpoint import CheckpointManager
-
-        folder = path / "checkpoints" if (path / "checkpoints").is_dir() else path
-        found = CheckpointManager(folder).resolve_resume("auto")
-        if found is None:
-            from ..errors import CheckpointError
-
-            raise CheckpointError(f"no model.pt and no sound checkpoint in {path}")
-        return found
-    return path
-
-
 def _run_eval(args: argparse.Namespace) -> int:
+    from .checkpoint import resolve_model_file
     from .config import apply_overrides, config_from_dict, config_to_dict
     from .evaluate import run_evaluation
     from .models import load_trained_model
     from .runlog import write_run_info
 
-    model_file = _resolve_model_file(args.checkpoint)
+    model_file = resolve_model_file(args.checkpoint)
     output = check_writable_folder(
         args.output or model_file.parent / "eval", what="--output folder"
     )
@@ -279,6 +264,7 @@ def _configure_infer(parser: argparse.ArgumentParser) -> None:
 
 def _run_infer(args: argparse.Namespace) -> int:
     from ..errors import InputError
+    from .checkpoint import resolve_model_file
     from .infer import (
         InstanceMask,
         bop_frame_instances,
@@ -289,7 +275,7 @@ def _run_infer(args: argparse.Namespace) -> int:
         run_inference,
     )
 
-    model_file = _resolve_model_file(args.checkpoint)
+    model_file = resolve_model_file(args.checkpoint)
     check_writable_folder(args.output, what="--output folder")
     unusable: list[dict] = []
     if args.segmenter is not None and args.bop is not None:
@@ -479,7 +465,7 @@ def _configure_export(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_export(args: argparse.Namespace) -> int:
-    from ..export import export_run
+    from .export import export_run
 
     result = export_run(
         args.source,
