@@ -28,7 +28,7 @@ from torch import nn
 from .._validation import check_tensor, format_shape
 from ..errors import DTypeError, HostIncompatibleError, ShapeError
 from ..nn import MMFGCN
-from .pvn3d import MMFGCNFusion, _resolve_mmfgcn
+from ._pvn3d_host import MMFGCNFusion, resolve_mmfgcn
 
 __all__ = [
     "UPSTREAM_CONTRACT",
@@ -259,5 +259,5 @@ def attach_upstream(
         :class:`UpstreamPVN3DWithMMFGCN`; its output has the heads' input width (1792).
     """
     spec = check_upstream_host(host)
-    module = _resolve_mmfgcn(mmfgcn, spec.rgb_channels + spec.cld_channels)
+    module = resolve_mmfgcn(mmfgcn, spec.rgb_channels + spec.cld_channels)
     return UpstreamPVN3DWithMMFGCN(host, UpstreamMMFGCNFusion(module, spec.feature_channels))
