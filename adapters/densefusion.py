@@ -84,7 +84,7 @@ from prgcn_modules.errors import (
     ShapeError,
 )
 from prgcn_modules.losses import (
-    _FORM_MATCHING,
+    FORM_MATCHING,
     POSE_FORMS,
     PoseLoss,
     PRNLoss,
@@ -99,10 +99,10 @@ from prgcn_modules.nn.heads import CoordinateHead, select_best
 from prgcn_modules.nn.mmfgcn import MMFGCN, PointMLP
 from prgcn_modules.nn.prgcn import (
     HEADS,
-    _cast_floats,
-    _check_crop_sizes,
-    _full_precision,
-    _loss_dtype,
+    cast_floats,
+    check_crop_sizes,
+    full_precision,
+    loss_dtype,
 )
 from prgcn_modules.nn.prn import PRN, PointDiscriminator, PRNOutput
 from prgcn_modules.nn.texture import (
@@ -290,7 +290,7 @@ def _check_host_inputs(host, img, points, choose, obj, crop_sizes):
     check_same_device(points=points, img=img, choose=choose, obj=obj)
     obj = check_obj_index(obj, batch=B, num_objects=host.num_obj, device=points.device, name="obj")
     if crop_sizes is not None:
-        crop_sizes = _check_crop_sizes(crop_sizes, choose, img.shape[-2:])
+        crop_sizes = check_crop_sizes(crop_sizes, choose, img.shape[-2:])
     return img, points, choose, obj.long(), crop_sizes
 
 
@@ -1648,13 +1648,13 @@ class DenseFusionPoseModel(nn.Module):
         needed = (*_LOSS_KEYS, "gt_points") if self.prn is not None else _LOSS_KEYS
         _check_batch(batch, needed, "loss")
         c = self.config
-        dtype = _loss_dtype(output.point_translations)
-        output = _cast_floats(output, dtype)
+        dtype = loss_dtype(output.point_translations)
+        output = cast_floats(output, dtype)
         refinement = output.refinement
         if refinement is not None:
-            refinement = _cast_floats(refinement, dtype)
+            refinement = cast_floats(refinement, dtype)
         model_points, target = (batch[key].to(dtype) for key in ("model_points", "target"))
-        with _full_precision(output.point_translations.device):
+        with full_precision(output.point_translations.device):
             if self.coordinate_head is None:
                 estimator = pose_loss(
                     output.point_quaternions,
@@ -1713,7 +1713,7 @@ class DenseFusionPoseModel(nn.Module):
             model_points,
             target,
             batch["symmetric"],
-            matching=_FORM_MATCHING[c.pose_form],
+            matching=FORM_MATCHING[c.pose_form],
         )
         truth_t = batch["translation"].to(dtype)
         dense = coordinate_loss(
@@ -1731,9 +1731,9 @@ class DenseFusionPoseModel(nn.Module):
         if self.prn is None:
             raise InputError(f"prn_loss needs a variant with PRN; this is {self.config.variant!r}")
         _check_batch(batch, ("gt_points",), "prn_loss")
-        dtype = _loss_dtype(prn_output.fine)
-        prn_output = _cast_floats(prn_output, dtype)
-        with _full_precision(prn_output.fine.device):
+        dtype = loss_dtype(prn_output.fine)
+        prn_output = cast_floats(prn_output, dtype)
+        with full_precision(prn_output.fine.device):
             return self.net.prn_loss(prn_output, batch["gt_points"].to(dtype))
 
     def discriminator_loss(self, refined: PRNOutput, batch: Mapping[str, torch.Tensor]):
@@ -1746,8 +1746,8 @@ class DenseFusionPoseModel(nn.Module):
             )
         _check_batch(batch, ("gt_points",), "discriminator_loss")
         fine = refined.fine.detach()
-        dtype = _loss_dtype(fine)
-        with _full_precision(fine.device):
+        dtype = loss_dtype(fine)
+        with full_precision(fine.device):
             return adversarial_losses(
                 self.discriminator, batch["gt_points"].to(dtype), fine.to(dtype)
             ).discriminator

@@ -33,7 +33,13 @@ import cv2
 import numpy as np
 
 from prgcn_modules.data import synth
-from prgcn_modules.data.bop import PNG_PARAMS, BopWriter, _encode_png, _mask_png, depth_to_uint16
+from prgcn_modules.data.bop import (
+    PNG_PARAMS,
+    BopWriter,
+    depth_to_uint16,
+    encode_mask_png,
+    encode_png,
+)
 from prgcn_modules.data.noise import DepthNoiseConfig, add_depth_noise
 from prgcn_modules.data.render import RayCastRenderer, TablePlane, random_light
 
@@ -181,12 +187,12 @@ def profile(frames: int, frames_per_scene: int, folder: str | None) -> tuple[_Cl
                 )
                 clock.tick("write_frame")
                 bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-                _encode_png(bgr, Path("rgb.png"), "rgb")
+                encode_png(bgr, Path("rgb.png"), "rgb")
                 clock.tick("(PNG rgb)")
-                _encode_png(depth_to_uint16(depth, 1.0), Path("depth.png"))
+                encode_png(depth_to_uint16(depth, 1.0), Path("depth.png"))
                 clock.tick("(PNG depth)")
                 for mask in [*frame.masks, *frame.masks_visib]:
-                    _mask_png(mask, Path("mask.png"))
+                    encode_mask_png(mask, Path("mask.png"))
                 clock.tick("(PNG masks)")
                 last = {
                     "rgb": bgr,

@@ -33,7 +33,7 @@ import torch
 from .._validation import check_positive_int, check_tensor, format_shape
 from ..errors import InputError, ShapeError
 from ..ops import knn_points
-from .stand_ins import _check_name, install_stand_ins
+from .stand_ins import check_module_name, install_stand_ins
 
 __all__ = ["KNearestNeighbor", "install_densefusion_knn"]
 
@@ -104,7 +104,7 @@ def install_densefusion_knn(module_name: str = "lib.knn") -> types.ModuleType:
     Returns:
         The package module that now answers to ``module_name``.
     """
-    module_name = _check_name(module_name)
+    module_name = check_module_name(module_name)
     package = types.ModuleType(module_name, "prgcn_modules' CPU/GPU drop-in for DenseFusion's knn")
     package.__path__ = []  # a package: `lib.knn.__init__` is a name inside it
     package.KNearestNeighbor = KNearestNeighbor

@@ -64,7 +64,7 @@ from ..ops import (
 from ..ops import (
     three_interpolate as _three_interpolate,
 )
-from .stand_ins import _check_name, install_stand_ins
+from .stand_ins import check_module_name, install_stand_ins
 
 __all__ = [
     "FPS_SKIP_NORM2",
@@ -254,7 +254,7 @@ def install_pvn3d_pointnet2(package: str = "lib.pointnet2_utils") -> types.Modul
     Returns:
         This module (``prgcn_modules.integrations.pointnet2_utils``).
     """
-    package = _check_name(package, "package")
+    package = check_module_name(package, "package")
     this = importlib.import_module("prgcn_modules.integrations.pointnet2_utils")
     install_stand_ins(
         {package + ".pointnet2_utils": this, package + "._ext": _missing_extension(package)}

@@ -48,7 +48,8 @@ class _StandInFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 _FINDER = _StandInFinder()
 
 
-def _check_name(name: object, argument: str = "module_name") -> str:
+def check_module_name(name: object, argument: str = "module_name") -> str:
+    """``name`` if it is an absolute module name, else an InputError naming ``argument``."""
     if not isinstance(name, str) or not name or name.startswith(".") or name.endswith("."):
         raise InputError(f"{argument} must be an absolute module name; got {name!r}")
     return name
@@ -61,7 +62,7 @@ def install_stand_ins(modules: Mapping[str, types.ModuleType]) -> None:
     (its own submodules must be stand-ins too, or found on that path).
     """
     for name, module in modules.items():
-        _check_name(name)
+        check_module_name(name)
         if not isinstance(module, types.ModuleType):
             raise InputError(f"the stand-in for {name!r} must be a module; got {module!r}")
     _FINDER.modules.update(modules)

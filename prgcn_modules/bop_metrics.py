@@ -31,7 +31,7 @@ import torch
 
 from ._validation import check_same_device, check_tensor, format_shape
 from .errors import DTypeError, InputError, ShapeError
-from .metrics import _prepare
+from .metrics import prepare_pose_inputs
 
 __all__ = [
     "VSD_TAUS",
@@ -192,7 +192,7 @@ def _symmetric_offsets(
     model_lengths,
 ):
     """Shared preparation of MSSD and MSPD: the checked inputs in one dtype."""
-    R_est, t_est, R_gt, t_gt, points, valid = _prepare(
+    R_est, t_est, R_gt, t_gt, points, valid = prepare_pose_inputs(
         R_est, t_est, R_gt, t_gt, model_points, model_lengths
     )
     rotations, translations, sym_valid = _check_symmetries(

@@ -99,7 +99,7 @@ MATCHINGS = ("hypothesis_to_target", "target_to_hypothesis")
 """The values of :func:`pose_loss`'s ``matching``: the pairing direction for symmetric objects."""
 GENERATOR_FORMS = ("non_saturating", "minimax")
 """The values of :func:`adversarial_losses`'s ``generator_form``."""
-_FORM_MATCHING = {"densefusion": "hypothesis_to_target", "paper": "target_to_hypothesis"}
+FORM_MATCHING = {"densefusion": "hypothesis_to_target", "paper": "target_to_hypothesis"}
 
 
 class MultiResChamferLoss(NamedTuple):
@@ -600,7 +600,7 @@ def pose_loss(
     """
     check_choice(form, "form", POSE_FORMS)
     if matching is None:
-        matching = _FORM_MATCHING[form]
+        matching = FORM_MATCHING[form]
     check_choice(matching, "matching", MATCHINGS)
     q, t, c, model, tgt, sym, lengths = _check_pose_inputs(
         point_quaternions,
@@ -636,7 +636,7 @@ def pose_loss_naive(
     """Slow oracle of :func:`pose_loss`: explicit loops over elements and hypotheses, the
     rotation built from the Hamilton product, full distance matrices for the pairing."""
     if matching is None:
-        matching = _FORM_MATCHING[form]
+        matching = FORM_MATCHING[form]
     B, N, _ = point_quaternions.shape
     dists = torch.zeros(B, N, dtype=point_quaternions.dtype)
     for b in range(B):

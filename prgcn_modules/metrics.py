@@ -160,7 +160,7 @@ def _check_translation(value: object, name: str) -> torch.Tensor:
     return tensor
 
 
-def _prepare(
+def prepare_pose_inputs(
     R_est: object,
     t_est: object,
     R_gt: object,
@@ -280,7 +280,7 @@ def add(
     The rotations are used as given (no orthonormality check): ADD is defined for any linear
     map. A failed estimate has no pose; give it an error of ``inf`` in the aggregate functions.
     """
-    R_est, t_est, R_gt, t_gt, points, valid = _prepare(
+    R_est, t_est, R_gt, t_gt, points, valid = prepare_pose_inputs(
         R_est, t_est, R_gt, t_gt, model_points, model_lengths
     )
     # (R_est - R_gt) p + (t_est - t_gt): exactly 0 for equal poses, no cancellation of large t.
@@ -320,7 +320,7 @@ def add_s(
         as :func:`add`; InputError for an unknown ``direction``.
     """
     check_choice(direction, "direction", ADD_S_DIRECTIONS)
-    R_est, t_est, R_gt, t_gt, points, valid = _prepare(
+    R_est, t_est, R_gt, t_gt, points, valid = prepare_pose_inputs(
         R_est, t_est, R_gt, t_gt, model_points, model_lengths
     )
     lengths = None if model_lengths is None else valid.sum(-1)

@@ -618,16 +618,17 @@ PNG_PARAMS: dict[str, tuple[int, ...]] = {
 trade-offs in docs/data.md; every choice is lossless)."""
 
 
-def _encode_png(image: np.ndarray, path: Path, kind: str = "depth") -> bytes:
+def encode_png(image: np.ndarray, path: Path, kind: str = "depth") -> bytes:
+    """``image`` as PNG bytes, with the PNG_PARAMS of ``kind`` (``path`` names it in errors)."""
     ok, buffer = cv2.imencode(".png", image, list(PNG_PARAMS[kind]))
     if not ok:  # pragma: no cover - cv2 encodes every uint8/uint16 array
         raise DatasetError(f"could not encode {path} as PNG")
     return buffer.tobytes()
 
 
-def _mask_png(mask: np.ndarray, path: Path) -> bytes:
+def encode_mask_png(mask: np.ndarray, path: Path) -> bytes:
     """A (H, W) bool mask as BOP's 8-bit 0/255 PNG."""
-    return _encode_png(np.ascontiguousarray(mask).view(np.uint8) * np.uint8(255), path, "mask")
+    return encode_png(np.ascontiguousarray(mask).view(np.uint8) * np.uint8(255), path, "mask")
 
 
 def _dump_json(data: Any) -> str:
@@ -1791,7 +1792,7 @@ class BopWriter:
         rgb_path.parent.mkdir(parents=True, exist_ok=True)
         bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
         if self.rgb_format == "png":
-            write(rgb_path, _encode_png(bgr, rgb_path, "rgb"))
+            write(rgb_path, encode_png(bgr, rgb_path, "rgb"))
         else:
             ok, buffer = cv2.imencode(".jpg", bgr)
             if not ok:  # pragma: no cover
@@ -1800,14 +1801,14 @@ class BopWriter:
         if depth is not None:
             depth_path = folder / "depth" / f"{im_id:06d}.png"
             depth_path.parent.mkdir(exist_ok=True)
-            write(depth_path, _encode_png(depth_to_uint16(depth, depth_scale), depth_path))
+            write(depth_path, encode_png(depth_to_uint16(depth, depth_scale), depth_path))
         for kind, mask_list in (("mask", masks), ("mask_visib", masks_visib)):
             if mask_list is None:
                 continue
             (folder / kind).mkdir(exist_ok=True)
             for gt_index, mask in enumerate(mask_list):
                 path = folder / kind / f"{im_id:06d}_{gt_index:06d}.png"
-                write(path, _mask_png(mask, path))
+                write(path, encode_mask_png(mask, path))
         camera_entry = {"cam_K": _round_floats(K), "depth_scale": float(depth_scale)}
         scene[im_id] = (camera_entry, gt_entries, info_entries)
         return info_entries

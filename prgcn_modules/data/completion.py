@@ -43,7 +43,7 @@ from tqdm import tqdm
 
 from ..errors import DatasetError, InputError
 from ..io import atomic_write_bytes, atomic_write_text, sync_files
-from .bop import BopDataset, _encode_png, _mask_png, depth_to_uint16
+from .bop import BopDataset, depth_to_uint16, encode_mask_png, encode_png
 from .noise import DepthNoiseConfig, add_depth_noise, snap_to_depth_grid
 from .render import PIXEL_CENTER_OFFSET, RayCastRenderer
 
@@ -299,7 +299,7 @@ def complete_dataset(
         depth_path = scene_out / "depth" / f"{frame.im_id:06d}.png"
         atomic_write_bytes(
             depth_path,
-            _encode_png(depth_to_uint16(depth, frame.depth_scale), depth_path),
+            encode_png(depth_to_uint16(depth, frame.depth_scale), depth_path),
             fsync=False,
         )
         files.append(depth_path)
@@ -307,7 +307,7 @@ def complete_dataset(
             name = f"{frame.im_id:06d}_{inst.gt_index:06d}.png"
             for folder, masks in (("mask", rendered.masks), ("mask_visib", rendered.masks_visib)):
                 path = scene_out / folder / name
-                atomic_write_bytes(path, _mask_png(masks[index], path), fsync=False)
+                atomic_write_bytes(path, encode_mask_png(masks[index], path), fsync=False)
                 files.append(path)
             if frame.gt_info is not None:
                 real = frame.gt_info[index]

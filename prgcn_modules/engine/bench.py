@@ -90,7 +90,7 @@ def benchmark_training(
 def _measure(trainer, config, batch_size, steps, warmup, print_fn) -> dict[str, Any]:
     from .data import ResumableSampler, make_loader
     from .models import model_type
-    from .train import _move
+    from .train import move_batch
 
     sampler = ResumableSampler(len(trainer.dataset), seed=config.train.seed)
     sampler.set_epoch(0)
@@ -123,7 +123,7 @@ def _measure(trainer, config, batch_size, steps, warmup, print_fn) -> dict[str, 
             loaded = next(iterator)
         if loaded.batch is None:
             continue
-        batch = _move(loaded.batch, trainer.device)
+        batch = move_batch(loaded.batch, trainer.device)
         times["data"] = time.perf_counter() - start
         mark = time.perf_counter()
         trainer.optimizer.zero_grad(set_to_none=True)

@@ -517,15 +517,16 @@ def load_config(
     """
     data: dict[str, Any] = json.loads(json.dumps(config_to_dict(dict(base or {}))))
     if path is not None:
-        _merge(data, read_config_file(path))
+        merge_into(data, read_config_file(path))
     data = apply_overrides(data, overrides)
     return config_from_dict(cls, data)
 
 
-def _merge(into: dict[str, Any], update: Mapping[str, Any]) -> None:
+def merge_into(into: dict[str, Any], update: Mapping[str, Any]) -> None:
+    """Merge ``update`` into ``into`` in place, nested mappings key by key."""
     for key, value in update.items():
         if isinstance(value, Mapping) and isinstance(into.get(key), dict):
-            _merge(into[key], value)
+            merge_into(into[key], value)
         else:
             into[key] = value
 

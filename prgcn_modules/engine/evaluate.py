@@ -1399,7 +1399,7 @@ def _bop_dataset_name(bop, config) -> str:
     return "".join(ch for ch in name if ch.isalnum()) or "dataset"
 
 
-def _remap_obj_index(batches: Iterable[Any], obj_ids: Sequence[int]) -> Iterable[Any]:
+def remap_obj_index(batches: Iterable[Any], obj_ids: Sequence[int]) -> Iterable[Any]:
     """Give every batch the model's class index of its ``obj_id`` (the training order)."""
     lookup = {int(o): i for i, o in enumerate(obj_ids)}
     for item in batches:
@@ -1539,7 +1539,7 @@ def run_evaluation(
         try:
             result = evaluate_model(
                 model,
-                _remap_obj_index(batches, objects["obj_ids"]),
+                remap_obj_index(batches, objects["obj_ids"]),
                 device=device,
                 bf16=config.train.bf16,
                 config=config.eval,

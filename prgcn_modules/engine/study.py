@@ -877,8 +877,7 @@ def run_study(
         ConfigError: an unknown study or variant, bad seeds, or a finished run in
             ``study_dir`` made with another configuration.
     """
-    from .config import _merge as merge_into
-    from .config import read_config_file
+    from .config import merge_into, read_config_file
 
     study = get_study(study)
     seeds = parse_seeds(seeds)

@@ -366,7 +366,8 @@ def _set_frozen_norm(model: nn.Module) -> None:
             module.eval()
 
 
-def _move(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+def move_batch(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    """Every tensor of a collated batch on ``device`` (non-blocking copies)."""
     return {key: value.to(device, non_blocking=True) for key, value in batch.items()}
 
 
@@ -861,7 +862,7 @@ class Trainer:
                     losses = None
                     samples = 0
                     if have_batch:
-                        batch = _move(loaded.batch, self.device)
+                        batch = move_batch(loaded.batch, self.device)
                         samples = int(batch["points"].shape[0])
                         losses = self.train_step(batch, kind)
                         if losses is None:
@@ -1039,10 +1040,10 @@ def _validation(
     from .baseline import baseline_predictor
     from .datasets import open_bop, open_sample_dataset, sample_collate
     from .evaluate import (
-        _remap_obj_index,
         evaluate_model,
         evaluate_predictions,
         evaluate_scene_model,
+        remap_obj_index,
     )
 
     if not (root / config.data.eval_split).is_dir():
@@ -1096,7 +1097,7 @@ def _validation(
             return metrics(result.report)
 
         return validate_scenes
-    batches = list(_remap_obj_index(collated, objects["obj_ids"]))
+    batches = list(remap_obj_index(collated, objects["obj_ids"]))
 
     baseline = evaluate_predictions(
         baseline_predictor(objects["mean_rotations"]), batches, config=eval_config

@@ -56,7 +56,7 @@ from .._validation import (
 )
 from ..errors import ConfigError, DTypeError, InputError, ShapeError
 from ..losses import (
-    _FORM_MATCHING,
+    FORM_MATCHING,
     POSE_FORMS,
     PRNLoss,
     adversarial_losses,
@@ -456,7 +456,7 @@ class PRGCN(nn.Module):
         lengths = check_lengths(lengths, "lengths", batch=B, max_len=N, device=points.device)
         check_finite_valid(points, valid_mask(lengths, B, N, points.device), "points")
         if crop_sizes is not None:
-            crop_sizes = _check_crop_sizes(crop_sizes, choose, rgb_crop.shape[-2:])
+            crop_sizes = check_crop_sizes(crop_sizes, choose, rgb_crop.shape[-2:])
         return rgb_crop, choose, points, obj_index, lengths, crop_sizes
 
     # ------------------------------------------------------------------ losses
@@ -480,12 +480,12 @@ class PRGCN(nn.Module):
         """
         _check_batch(batch, BATCH_KEYS if self.config.use_prn else BATCH_KEYS[:-1])
         c = self.config
-        dtype = _loss_dtype(output.point_translations)
-        output = _cast_floats(output, dtype)
+        dtype = loss_dtype(output.point_translations)
+        output = cast_floats(output, dtype)
         model_points, target = (batch[key].to(dtype) for key in ("model_points", "target"))
         if c.head == "coordinates":
             return self._coordinate_loss(output, batch, model_points, target, dtype)
-        with _full_precision(output.point_translations.device):
+        with full_precision(output.point_translations.device):
             pose = pose_loss(
                 output.point_quaternions,
                 output.point_translations,
@@ -516,14 +516,14 @@ class PRGCN(nn.Module):
         if output.coordinates is None:
             raise InputError("output.coordinates is None but this PRGCN has head='coordinates'")
         c = self.config
-        with _full_precision(output.rotation.device):
+        with full_precision(output.rotation.device):
             distances = pose_distances(
                 output.rotation.to(dtype),
                 output.translation.to(dtype),
                 model_points,
                 target,
                 batch["symmetric"],
-                matching=_FORM_MATCHING[c.pose_form],
+                matching=FORM_MATCHING[c.pose_form],
             )
             coordinates = coordinate_loss(
                 output.coordinates.to(dtype),
@@ -579,10 +579,10 @@ class PRGCN(nn.Module):
             raise InputError("prn_loss needs a PRGCN built with use_prn=True")
         prn_output = _check_prn_output(prn_output, "prn_output")
         _check_batch(batch, ("gt_points",), "prn_loss")
-        dtype = _loss_dtype(prn_output.fine)
-        prn_output = _cast_floats(prn_output, dtype)
+        dtype = loss_dtype(prn_output.fine)
+        prn_output = cast_floats(prn_output, dtype)
         c = self.config
-        with _full_precision(prn_output.fine.device):
+        with full_precision(prn_output.fine.device):
             return _prn_loss(
                 self.discriminator,
                 prn_output,
@@ -612,15 +612,15 @@ class PRGCN(nn.Module):
         refined = _check_prn_output(refined, "refined")
         _check_batch(batch, ("gt_points",), "discriminator_loss")
         fine = refined.fine.detach()
-        dtype = _loss_dtype(fine)
-        with _full_precision(fine.device):
+        dtype = loss_dtype(fine)
+        with full_precision(fine.device):
             losses = adversarial_losses(
                 self.discriminator, batch["gt_points"].to(dtype), fine.to(dtype)
             )
         return losses.discriminator
 
 
-def _check_crop_sizes(
+def check_crop_sizes(
     crop_sizes: object, choose: torch.Tensor, padded: tuple[int, int]
 ) -> torch.Tensor:
     """``crop_sizes`` ``(B, 2)`` integer, each ``(h, w)`` inside the padded ``H × W`` crop,
@@ -668,21 +668,21 @@ def _check_prn_output(value: object, name: str) -> PRNOutput:
     return value
 
 
-def _loss_dtype(tensor: torch.Tensor) -> torch.dtype:
+def loss_dtype(tensor: torch.Tensor) -> torch.dtype:
     """float64 stays float64; everything else (bf16/fp16 autocast outputs, float32) → float32."""
     return torch.float64 if tensor.dtype == torch.float64 else torch.float32
 
 
-def _cast_floats(value: Any, dtype: torch.dtype) -> Any:
+def cast_floats(value: Any, dtype: torch.dtype) -> Any:
     """Floating tensors (also inside NamedTuples, e.g. ``output.refined``) as ``dtype``."""
     if isinstance(value, torch.Tensor):
         return value.to(dtype) if value.is_floating_point() else value
     if isinstance(value, tuple) and hasattr(value, "_fields"):
-        return type(value)(*(_cast_floats(item, dtype) for item in value))
+        return type(value)(*(cast_floats(item, dtype) for item in value))
     return value
 
 
-def _full_precision(device: torch.device):
+def full_precision(device: torch.device):
     """Autocast off (losses in the dtype of their inputs, even inside an autocast region)."""
     return torch.autocast(device_type=device.type, enabled=False)
 

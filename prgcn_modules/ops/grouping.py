@@ -32,7 +32,7 @@ import torch
 from .._validation import check_lengths, check_positive_int, check_same_device, format_shape
 from ..errors import DTypeError, InputError, ShapeError
 from ._common import check_cloud, check_finite_valid, check_index, check_index_range, valid_mask
-from .knn import _gather_unchecked, knn_points, knn_points_naive
+from .knn import gather_unchecked, knn_points, knn_points_naive
 
 __all__ = [
     "BallQuery",
@@ -324,12 +324,12 @@ def group_points(
         raise InputError("use_xyz=False needs features (there would be nothing to group)")
     parts = []
     if use_xyz:
-        grouped = _gather_unchecked(points, idx)  # (B, P, k, 3)
+        grouped = gather_unchecked(points, idx)  # (B, P, k, 3)
         if centres is not None:
             grouped = grouped - centres[:, :, None, :]
         parts.append(grouped)
     if features is not None:
-        parts.append(_gather_unchecked(features, idx))  # (B, P, k, C)
+        parts.append(gather_unchecked(features, idx))  # (B, P, k, C)
     return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
 
@@ -487,7 +487,7 @@ def three_interpolate(
     values, idx, weights = _check_interpolate(values, idx, weights)
     out = None
     for j in range(idx.shape[-1]):
-        term = weights[..., j : j + 1] * _gather_unchecked(values, idx[..., j])
+        term = weights[..., j : j + 1] * gather_unchecked(values, idx[..., j])
         out = term if out is None else out + term
     if out is None:
         return values.new_zeros(idx.shape[0], idx.shape[1], values.shape[-1])

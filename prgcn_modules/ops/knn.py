@@ -312,7 +312,7 @@ def _smallest_k(dist: torch.Tensor, k: int) -> torch.Tensor:
     return chosen
 
 
-def _gather_unchecked(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+def gather_unchecked(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``values (B, N, C)``, ``idx (B, ...)`` int64 in range -> ``(B, ..., C)``."""
     batch, count, channels = values.shape
     offset = (torch.arange(batch, device=idx.device) * count).view(batch, *([1] * (idx.ndim - 1)))
@@ -323,7 +323,7 @@ def _gather_unchecked(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 def _squared_distances(query: torch.Tensor, points: torch.Tensor, idx: torch.Tensor):
     """``Σ_d (query − points[idx])²``: ``query (B, P, D)``, ``idx (B, P, k)`` -> ``(B, P, k)``,
     exact in the input dtype and differentiable (under grad mode)."""
-    diff = _gather_unchecked(points, idx) - query[:, :, None, :]  # (B, P, k, D)
+    diff = gather_unchecked(points, idx) - query[:, :, None, :]  # (B, P, k, D)
     return (diff * diff).sum(-1)
 
 
@@ -505,7 +505,7 @@ def knn_gather(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     values = _check_values(values)
     idx = check_index(idx, "idx", ndim=3)
     _check_index_against(values, idx)
-    return _gather_unchecked(values, idx)
+    return gather_unchecked(values, idx)
 
 
 def knn_max(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -531,7 +531,7 @@ def knn_max(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         raise DTypeError(f"values must be a floating tensor; got {values.dtype}")
     if torch.is_grad_enabled() and values.requires_grad and not capturing_graph():
         return _KnnMax.apply(values, idx)
-    return _gather_unchecked(values, idx).amax(dim=2)
+    return gather_unchecked(values, idx).amax(dim=2)
 
 
 class _KnnMax(torch.autograd.Function):
@@ -539,7 +539,7 @@ class _KnnMax(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-        best, where = _gather_unchecked(values, idx).max(dim=2)  # (B, P, C) each
+        best, where = gather_unchecked(values, idx).max(dim=2)  # (B, P, C) each
         winner = torch.gather(idx, 2, where)  # (B, P, C): the point that won each channel
         ctx.save_for_backward(winner)
         ctx.count = values.shape[1]
@@ -568,7 +568,7 @@ def gather_points(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     values = _check_values(values)
     idx = check_index(idx, "idx", ndim=2)
     _check_index_against(values, idx)
-    return _gather_unchecked(values, idx)
+    return gather_unchecked(values, idx)
 
 
 def _check_values(values: object) -> torch.Tensor:
