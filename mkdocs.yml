@@ -84,9 +84,8 @@ nav:
       - Data: data.md
       - Training and the prgcn commands: engine.md
       - Command-line reference: cli.md
+      - Architecture: architecture.md
       - Benchmarks: benchmarks.md
-      # --- pages from other branches: the lead adds them here after merging (mkdocs --strict
-      # fails on a nav entry whose file is missing, so they cannot be listed in advance) ---
       - Registry and plugins: plugins.md
       - Export: export.md
       - DenseFusion adapter: adapters.md
@@ -105,7 +104,6 @@ nav:
       - prgcn_modules.cli: api/cli.md
       - prgcn_modules.errors: api/errors.md
       - prgcn_modules.io: api/io.md
-      # --- API pages of modules from other branches, added after merging ---
       - prgcn_modules.registry: api/registry.md
       - prgcn_modules.hookspecs: api/hookspecs.md
       - prgcn_modules.plugins: api/plugins.md
