@@ -88,6 +88,8 @@ __all__ = [
     "pose_distances",
     "coordinate_loss",
     "vote_loss",
+    "FittedPoseLoss",
+    "fitted_pose_loss",
     "POSE_FORMS",
     "MATCHINGS",
     "GENERATOR_FORMS",
@@ -557,6 +559,64 @@ def vote_loss(
     error = (votes - translation[:, None]).abs().sum(-1)  # (B, N)
     valid = valid_mask(lengths, B, N, votes.device)
     return error.mean() if valid is None else _kept_mean(error, valid)
+
+
+class FittedPoseLoss(NamedTuple):
+    """:func:`fitted_pose_loss`'s parts.
+
+    - loss: scalar, ``distances.mean() + coordinate_weight · dense``
+    - distances: ``(B,)`` the fitted pose's ADD(-S) distance per element (metres)
+    - dense: scalar, the dense coordinate loss (plus the vote loss when votes were given)
+    """
+
+    loss: torch.Tensor
+    distances: torch.Tensor
+    dense: torch.Tensor
+
+
+def fitted_pose_loss(
+    rotation: torch.Tensor,
+    translation: torch.Tensor,
+    coordinates: torch.Tensor,
+    points: torch.Tensor,
+    rotation_gt: torch.Tensor,
+    translation_gt: torch.Tensor,
+    model_points: torch.Tensor,
+    target: torch.Tensor,
+    symmetric: torch.Tensor,
+    *,
+    matching: str,
+    coordinate_weight: float,
+    votes: torch.Tensor | None = None,
+    lengths: torch.Tensor | None = None,
+) -> FittedPoseLoss:
+    """The loss of a coordinate head (:class:`~prgcn_modules.nn.heads.CoordinateHead`): the
+    fitted pose's ADD(-S) (:func:`pose_distances`) plus ``coordinate_weight`` × (the dense
+    coordinate loss (:func:`coordinate_loss`) + the vote loss (:func:`vote_loss`) when
+    ``votes`` are given). PR-GCN and the DenseFusion-style model with ``head="coordinates"``
+    both train with it.
+
+    Args:
+        rotation, translation: ``(B, 3, 3)``, ``(B, 3)`` the fitted pose.
+        coordinates: ``(B, N, 3)`` each point's predicted object-frame coordinates.
+        points: ``(B, N, 3)`` the raw points (camera frame, metres).
+        rotation_gt, translation_gt: ``(B, 3, 3)``, ``(B, 3)`` the ground-truth pose.
+        model_points, target: ``(B, P, 3)`` the model points, and posed by the ground truth.
+        symmetric: ``(B,)`` bool.
+        matching: :data:`MATCHINGS` value (``FORM_MATCHING[pose_form]``).
+        coordinate_weight: the weight of the dense terms.
+        votes: ``(B, N, 3)`` per-point translation votes, or None for no vote loss.
+        lengths: ``(B,)`` valid points, optional.
+    """
+    distances = pose_distances(
+        rotation, translation, model_points, target, symmetric, matching=matching
+    )
+    dense = coordinate_loss(
+        coordinates, points, rotation_gt, translation_gt, symmetric, lengths=lengths
+    )
+    if votes is not None:
+        dense = dense + vote_loss(votes, translation_gt, lengths=lengths)
+    return FittedPoseLoss(distances.mean() + coordinate_weight * dense, distances, dense)
 
 
 def pose_loss(

@@ -42,6 +42,7 @@ __all__ = [
     "check_obj_index",
     "CoordinateHead",
     "CoordinateHeadOutput",
+    "chosen_colours",
 ]
 
 TRANSLATION_MODES = ("offset", "absolute")
@@ -376,3 +377,20 @@ class CoordinateHead(nn.Module):
         share = weights / weights.sum(dim=1, keepdim=True)
         translation = (share[..., None] * votes.to(fit_dtype)).sum(dim=1)
         return CoordinateHeadOutput(coordinates, confidence, rotation, translation, votes)
+
+
+def chosen_colours(
+    rgb_crop: torch.Tensor, choose: torch.Tensor, dtype: torch.dtype
+) -> torch.Tensor:
+    """The chosen pixels' own colours, centred (``value − 0.5``), as ``dtype``.
+
+    What ``point_colour`` / ``colour_skip`` give a fusion or a pose head beside its features.
+
+    Shapes:
+        - rgb_crop: ``(B, 3, H, W)`` float in ``[0, 1]``; choose: ``(B, N)`` int64 in ``[0, H·W)``
+        - output: ``(B, N, 3)``
+    """
+    B, N = choose.shape
+    flat = rgb_crop.reshape(B, 3, -1)  # (B, 3, H·W)
+    colour = flat.gather(2, choose[:, None, :].expand(B, 3, N)).transpose(1, 2)
+    return colour.to(dtype) - 0.5

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -59,19 +59,25 @@ from ..losses import (
     FORM_MATCHING,
     POSE_FORMS,
     PRNLoss,
-    adversarial_losses,
-    coordinate_loss,
-    pose_distances,
+    fitted_pose_loss,
     pose_loss,
-    vote_loss,
 )
 from ..losses import prn_loss as _prn_loss
 from ..ops import matrix_to_quaternion
 from .dgcnn import DGCNN
-from .heads import CoordinateHead, CoordinateHeadOutput, PoseHead, select_best
+from .heads import CoordinateHead, CoordinateHeadOutput, PoseHead, chosen_colours, select_best
 from .mmfgcn import FUSIONS, MMFGCN
 from .prn import PRN, PointDiscriminator, PRNOutput
 from .texture import TextureEncoder, features_per_crop_size, resized_crop_features
+from .training import (
+    cast_floats,
+    check_batch,
+    check_prn_output,
+    discriminator_training_loss,
+    full_precision,
+    loss_dtype,
+    prn_training_loss,
+)
 
 __all__ = ["PRGCN", "PRGCNConfig", "PRGCNOutput", "PRGCNLoss", "BATCH_KEYS", "HEADS"]
 
@@ -385,9 +391,7 @@ class PRGCN(nn.Module):
         check_finite_valid(rgb_features, valid_mask(lengths, B, N, points.device), "rgb_features")
         colour = None
         if self.config.point_colour or self.config.colour_skip:
-            flat = rgb_crop.reshape(B, 3, -1)  # the chosen pixels' own colours, centred
-            colour = flat.gather(2, choose[:, None, :].expand(B, 3, N)).transpose(1, 2)
-            colour = colour.to(points.dtype) - 0.5  # (B, N, 3)
+            colour = chosen_colours(rgb_crop, choose, points.dtype)  # (B, N, 3)
         if self.config.point_colour:
             rgb_features = torch.cat([rgb_features, colour], dim=-1)
         with inputs_checked():
@@ -517,29 +521,23 @@ class PRGCN(nn.Module):
             raise InputError("output.coordinates is None but this PRGCN has head='coordinates'")
         c = self.config
         with full_precision(output.rotation.device):
-            distances = pose_distances(
+            fitted = fitted_pose_loss(
                 output.rotation.to(dtype),
                 output.translation.to(dtype),
-                model_points,
-                target,
-                batch["symmetric"],
-                matching=FORM_MATCHING[c.pose_form],
-            )
-            coordinates = coordinate_loss(
                 output.coordinates.to(dtype),
                 batch["points"].to(dtype),
                 batch["rotation"].to(dtype),
                 batch["translation"].to(dtype),
+                model_points,
+                target,
                 batch["symmetric"],
+                matching=FORM_MATCHING[c.pose_form],
+                coordinate_weight=c.coordinate_weight,
+                # the points' votes for the origin (CoordinateHead)
+                votes=output.point_translations.to(dtype) if c.translation == "offset" else None,
                 lengths=batch.get("lengths"),
             )
-            if c.translation == "offset":  # the points' votes for the origin (CoordinateHead)
-                coordinates = coordinates + vote_loss(
-                    output.point_translations.to(dtype),
-                    batch["translation"].to(dtype),
-                    lengths=batch.get("lengths"),
-                )
-            pose = distances.mean() + c.coordinate_weight * coordinates
+            pose, distances, coordinates = fitted
             zero = pose.new_zeros(())
             if c.use_prn:
                 if output.refined is None:
@@ -577,21 +575,21 @@ class PRGCN(nn.Module):
         """
         if self.prn is None:
             raise InputError("prn_loss needs a PRGCN built with use_prn=True")
-        prn_output = _check_prn_output(prn_output, "prn_output")
-        _check_batch(batch, ("gt_points",), "prn_loss")
-        dtype = loss_dtype(prn_output.fine)
-        prn_output = cast_floats(prn_output, dtype)
+        prn_output = check_prn_output(prn_output, "prn_output")
         c = self.config
-        with full_precision(prn_output.fine.device):
+
+        def objective(refined: PRNOutput, gt_points: torch.Tensor) -> PRNLoss:
             return _prn_loss(
                 self.discriminator,
-                prn_output,
-                batch["gt_points"].to(dtype),
+                refined,
+                gt_points,
                 lam=c.lam,
                 beta=c.beta,
                 single_resolution=c.single_resolution,
                 unit=float(self.prn.unit),
             )
+
+        return prn_training_loss(prn_output, batch, objective, "PRGCN")
 
     def discriminator_loss(
         self, refined: PRNOutput | PRGCNOutput, batch: Mapping[str, torch.Tensor]
@@ -609,15 +607,8 @@ class PRGCN(nn.Module):
             refined = refined.refined
         if self.discriminator is None or refined is None:
             raise InputError("discriminator_loss needs a PRGCN built with use_prn=True")
-        refined = _check_prn_output(refined, "refined")
-        _check_batch(batch, ("gt_points",), "discriminator_loss")
-        fine = refined.fine.detach()
-        dtype = loss_dtype(fine)
-        with full_precision(fine.device):
-            losses = adversarial_losses(
-                self.discriminator, batch["gt_points"].to(dtype), fine.to(dtype)
-            )
-        return losses.discriminator
+        refined = check_prn_output(refined, "refined")
+        return discriminator_training_loss(self.discriminator, refined, batch, "PRGCN")
 
 
 def check_crop_sizes(
@@ -658,43 +649,7 @@ def check_crop_sizes(
     return crop_sizes
 
 
-def _check_prn_output(value: object, name: str) -> PRNOutput:
-    fine = getattr(value, "fine", None)
-    if not isinstance(fine, torch.Tensor):
-        raise InputError(
-            f"{name} must be a PRNOutput (fine, mid, coarse), e.g. model.prn(points); "
-            f"got {type(value).__name__}"
-        )
-    return value
-
-
-def loss_dtype(tensor: torch.Tensor) -> torch.dtype:
-    """float64 stays float64; everything else (bf16/fp16 autocast outputs, float32) → float32."""
-    return torch.float64 if tensor.dtype == torch.float64 else torch.float32
-
-
-def cast_floats(value: Any, dtype: torch.dtype) -> Any:
-    """Floating tensors (also inside NamedTuples, e.g. ``output.refined``) as ``dtype``."""
-    if isinstance(value, torch.Tensor):
-        return value.to(dtype) if value.is_floating_point() else value
-    if isinstance(value, tuple) and hasattr(value, "_fields"):
-        return type(value)(*(cast_floats(item, dtype) for item in value))
-    return value
-
-
-def full_precision(device: torch.device):
-    """Autocast off (losses in the dtype of their inputs, even inside an autocast region)."""
-    return torch.autocast(device_type=device.type, enabled=False)
-
-
 def _check_batch(
     batch: Mapping[str, torch.Tensor], needed: tuple[str, ...], method: str = "loss"
 ) -> None:
-    if not isinstance(batch, Mapping):
-        raise InputError(f"batch must be a mapping of tensors; got {type(batch).__name__}")
-    missing = [key for key in needed if key not in batch]
-    if missing:
-        raise InputError(
-            f"batch is missing {missing}; PRGCN.{method} needs {list(needed)} (the data "
-            "collate's keys)"
-        )
+    check_batch(batch, needed, f"PRGCN.{method}")
