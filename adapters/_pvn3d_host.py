@@ -19,11 +19,15 @@ from .._validation import (
     format_shape,
 )
 from ..errors import HostIncompatibleError, InputError, ShapeError
-from ..nn import MMFGCN, TextureEncoder
-from ..nn.pointnet2 import PVN3D_SA_NPOINTS, SA_RADII, PointNet2MSG, shared_mlp_1d
+from ..nn import MMFGCN, TextureEncoder, pointnet2
+from ..nn.pointnet2 import PointNet2MSG, shared_mlp_1d
 
 FUSION_CHANNELS = 1792  # 256 + 512 + 1024, PVN3D's per-point feature
 """Width of PVN3D's per-point fused feature (256 + 512 + 1024), what its heads read."""
+PVN3D_SA_NPOINTS = pointnet2.PVN3D_SA_NPOINTS  # PointNet2MSG's default
+"""PVN3D's PointNet++ set-abstraction sample counts, for its 12,288 scene points."""
+SA_RADII = pointnet2.SA_RADII  # PointNet2MSG's default
+"""PVN3D's ball radii per PointNet++ level (metres), set for its 12,288 scene points."""
 
 
 CPU_SA_NPOINTS = (512, 256, 128, 32)  # for data.scene.CPU_N_SCENE = 2,048 points

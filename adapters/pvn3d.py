@@ -44,8 +44,6 @@ object-sample path (``make_object_sample(..., mask=...)``) instead of ground-tru
 from __future__ import annotations
 
 from ..nn.pointnet2 import (
-    PVN3D_SA_NPOINTS,
-    SA_RADII,
     FeaturePropagation,
     PointNet2MSG,
     SetAbstractionMSG,
@@ -61,6 +59,8 @@ from ._pvn3d_host import (
     CPU_TEXTURE_STRIDE,
     FUSION_CHANNELS,
     HEAD_CHANNELS,
+    PVN3D_SA_NPOINTS,
+    SA_RADII,
     DenseFusionBlock,
     MMFGCNFusion,
     PVN3DLosses,
