@@ -276,7 +276,7 @@ def test_instance_ious_by_hand():
 
 
 def test_scene_rows_keep_only_the_bop19_targets():
-    from prgcn_modules.engine.evaluate import _scene_rows
+    from prgcn_modules.engine.scene_scoring import _scene_rows
 
     batch = {
         "num_instances": torch.tensor([3, 1]),
