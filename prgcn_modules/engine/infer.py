@@ -48,6 +48,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..data.images import read_depth, read_mask, read_rgb
 from ..errors import DatasetError, InputError, ShapeError
 from ..io import atomic_write_text, check_writable_folder
 
@@ -143,113 +144,7 @@ class PoseResult:
 
 
 # --------------------------------------------------------------------------------------------
-# reading inputs
-
-
-def read_rgb(path: str | os.PathLike[str]) -> np.ndarray:
-    """An image file as (H, W, 3) uint8 RGB (grey is expanded, alpha dropped, 16 bit scaled).
-
-    Raises:
-        DatasetError: the file is missing or does not decode as an image (naming it).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"rgb image {path} cannot be read: it does not exist")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DatasetError(f"rgb image {path} cannot be decoded as an image")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-_SCALE_HINT = (
-    "state the scale: --depth-scale MM_PER_UNIT (1.0 for millimetres, 0.1 for YCB-Video's "
-    "0.1 mm), or a --camera camera.json / scene_camera.json with depth_scale"
-)
-
-
-def read_depth(path: str | os.PathLike[str], *, depth_scale: float | None = None) -> np.ndarray:
-    """A depth image as (H, W) float32 metres (0 = missing).
-
-    ``value × depth_scale`` is millimetres (BOP), for a single-channel 16-bit image and for a
-    ``.npy`` array (finite: mark a missing measurement with 0, never NaN) alike. With
-    ``depth_scale=None`` (no scale stated): an image is read at the BOP default 1.0, a float
-    ``.npy`` holds metres, and an integer ``.npy`` is refused (millimetres? 0.1 mm?).
-
-    Raises:
-        InputError: ``depth_scale`` is not None nor a finite number > 0.
-        DatasetError: the file is missing, does not decode, is not single-channel 16-bit,
-            is not a numeric 2-D ``.npy`` array, holds NaN, infinite or negative depths, or
-            is an integer ``.npy`` with no stated scale (the message names the file and says
-            how to state the scale).
-    """
-    if depth_scale is not None and (
-        isinstance(depth_scale, bool)
-        or not isinstance(depth_scale, int | float)
-        or not (math.isfinite(depth_scale) and depth_scale > 0)
-    ):
-        raise InputError(
-            f"depth_scale must be a finite number > 0 (mm per unit); got {depth_scale!r}"
-        )
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"depth image {path} does not exist")
-    if path.suffix.lower() == ".npy":
-        try:
-            array = np.load(path, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as error:
-            raise DatasetError(f"depth array {path} cannot be read as .npy: {error}") from error
-        if not isinstance(array, np.ndarray) or array.dtype.kind not in "fiu":
-            raise DatasetError(
-                f"depth array {path} must hold numbers (float metres); got dtype "
-                f"{getattr(array, 'dtype', type(array).__name__)}"
-            )
-        if array.dtype.kind in "iu" and depth_scale is None:
-            raise DatasetError(
-                f"depth array {path} holds integers ({array.dtype}) and no depth scale is "
-                f"stated, so its unit is ambiguous; {_SCALE_HINT}"
-            )
-        depth = array.astype(np.float32)
-        if depth_scale is not None:
-            depth = (array.astype(np.float64) * (depth_scale / 1000.0)).astype(np.float32)
-        if depth.ndim != 2 or depth.size == 0:
-            raise DatasetError(
-                f"depth array {path} must be (H, W) with H, W > 0; got shape {tuple(depth.shape)}"
-            )
-        if not np.isfinite(depth).all():
-            raise DatasetError(
-                f"depth array {path} holds NaN or infinite values; mark missing depth with 0"
-            )
-        if (depth < 0).any():
-            raise DatasetError(f"depth array {path} holds negative depths (metres must be >= 0)")
-    else:
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            raise DatasetError(f"depth image {path} cannot be decoded as an image")
-        if raw.ndim != 2 or raw.dtype != np.uint16:
-            raise DatasetError(
-                f"depth image {path} must be a single-channel 16-bit PNG (value × depth_scale = "
-                f"mm); got {raw.dtype} with shape {tuple(raw.shape)}"
-            )
-        scale = 1.0 if depth_scale is None else depth_scale
-        depth = raw.astype(np.float32) * np.float32(scale / 1000.0)
-    return depth
-
-
-def read_mask(path: str | os.PathLike[str]) -> np.ndarray:
-    """A mask image as (H, W) bool (non-zero = object; the first channel of a colour image).
-
-    Raises:
-        DatasetError: the file is missing or does not decode as an image (naming it).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"mask {path} cannot be read: it does not exist")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise DatasetError(f"mask {path} cannot be decoded as an image")
-    if image.ndim == 3:
-        image = image[..., 0]
-    return image > 0
+# reading inputs (the image readers are in prgcn_modules.data.images)
 
 
 class CameraFile(NamedTuple):

@@ -817,7 +817,7 @@ def test_a_huge_image_is_refused_before_decoding(tmp_path, dataset_root, monkeyp
 
 
 def test_a_jpeg_header_gives_its_size(tmp_path):
-    from prgcn_modules.data.bop import _header_size
+    from prgcn_modules.data.images import header_size as _header_size
 
     path = tmp_path / "a.jpg"
     cv2.imwrite(str(path), np.zeros((17, 29, 3), np.uint8))
