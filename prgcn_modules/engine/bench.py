@@ -90,7 +90,7 @@ def benchmark_training(
 def _measure(trainer, config, batch_size, steps, warmup, print_fn) -> dict[str, Any]:
     from .data import ResumableSampler, make_loader
     from .models import model_type
-    from .train import move_batch
+    from .step import move_batch
 
     sampler = ResumableSampler(len(trainer.dataset), seed=config.train.seed)
     sampler.set_epoch(0)
