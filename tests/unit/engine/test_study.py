@@ -596,7 +596,7 @@ def test_run_record_reads_old_files_and_the_new_fields(tmp_path):
 def test_found_rate_of_an_evaluation(tmp_path):
     from types import SimpleNamespace
 
-    from prgcn_modules.engine.study import _finding, _run_config
+    from prgcn_modules.engine.study_run import _finding, _run_config
 
     study = STUDIES["segmentation"]
 
@@ -690,7 +690,7 @@ def test_scoped_overrides_reach_only_the_matching_variants():
 
 
 def test_variant_settings_come_before_the_command_line(tmp_path):
-    from prgcn_modules.engine.study import _run_config
+    from prgcn_modules.engine.study_run import _run_config
 
     study = STUDIES["generalization"]
     pvn3d = study.variant("pvn3d")
@@ -717,7 +717,7 @@ def test_variant_settings_come_before_the_command_line(tmp_path):
 
 def test_rows_this_version_cannot_run_say_why():
     from prgcn_modules.engine.config import EvalConfig
-    from prgcn_modules.engine.study import _unavailable
+    from prgcn_modules.engine.study_run import _unavailable
 
     study = STUDIES["segmentation"]
     why = _unavailable(study, study.variants)
