@@ -18,7 +18,7 @@ with :data:`hookimpl` and is found through its distribution's entry point::
 
 The hooks are called with keyword arguments (a hook may leave out arguments it does not use),
 once per plugin, when the registries are first looked up. The library's own names come through
-the same hooks, from the built-in plugin (:mod:`prgcn_modules.plugins`). docs/plugins.md has
+the same hooks, from the built-in plugin (:mod:`prgcn_modules.engine.build`). docs/plugins.md has
 the whole story.
 """
 

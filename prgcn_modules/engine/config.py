@@ -16,10 +16,10 @@ Example::
     save_config(cfg, "runs/x/config.yaml")
 
 The ``model`` section is a free mapping: ``type`` names the model in the models registry
-(:mod:`prgcn_modules.registry`; ``"prgcn"`` when left out, and the resolved config always holds
+(:mod:`prgcn_modules.plugins`; ``"prgcn"`` when left out, and the resolved config always holds
 it), the other keys are keyword arguments for that model (for ``prgcn``, the fields of
 :class:`prgcn_modules.nn.prgcn.PRGCNConfig`); they are validated when the model is built
-(:func:`prgcn_modules.engine.build.build_model`), with the same error messages.
+(:func:`prgcn_modules.engine.models.build_model`), with the same error messages.
 """
 
 from __future__ import annotations

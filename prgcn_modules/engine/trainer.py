@@ -65,7 +65,8 @@ class TrainableModel(Protocol):
     :func:`~prgcn_modules.data.scene.collate_scenes` batches instead: ``model.forward_batch(batch)``
     → its output, ``model.loss(output, batch)`` as above, ``model.estimate_poses(output,
     batch)`` → one pose per instance row (evaluation, inference), and ``prn`` /
-    ``discriminator`` None (:func:`~.build.check_trainable_model`, docs/plugins.md).
+    ``discriminator`` None (:func:`~prgcn_modules.engine.models.check_trainable_model`,
+    docs/plugins.md).
     """
 
 
