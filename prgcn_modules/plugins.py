@@ -263,11 +263,21 @@ def _builtin_info() -> PluginInfo:
     return PluginInfo(BUILTIN_NAME, "prgcn-modules", __version__, BUILTIN_VALUE)
 
 
-def _builtin_plugin() -> object:
+def _builtin_plugin(info: PluginInfo) -> object:
     """The built-in plugin object, imported from :data:`BUILTIN_VALUE` as an entry point is
-    (it sits above the engine, whose factories it registers: this module never imports it)."""
+    (it sits above the engine, whose factories it registers: this module never imports it).
+
+    Raises:
+        PluginError: the import failed (a broken install), naming the plugin and the error.
+    """
     module, _, attribute = BUILTIN_VALUE.partition(":")
-    return getattr(importlib.import_module(module), attribute)
+    try:
+        return getattr(importlib.import_module(module), attribute)
+    except Exception as error:
+        raise PluginError(
+            f"{info.describe()} failed to import: {BUILTIN_VALUE} raised "
+            f"{type(error).__name__}: {error}"
+        ) from error
 
 
 def load_plugins() -> tuple[PluginInfo, ...]:
@@ -289,7 +299,7 @@ def load_plugins() -> tuple[PluginInfo, ...]:
         manager = _new_manager()
         infos = [_builtin_info()]
         try:
-            _add(manager, _builtin_plugin(), infos[0])
+            _add(manager, _builtin_plugin(infos[0]), infos[0])
             if autoload_enabled():
                 entry_points = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
                 for entry_point in sorted(entry_points, key=lambda ep: ep.name):
