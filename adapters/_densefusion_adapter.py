@@ -24,6 +24,7 @@ from prgcn_modules.losses import (
     adversarial_losses,
 )
 from prgcn_modules.losses import prn_loss as _prn_loss
+from prgcn_modules.nn.heads import chosen_colours
 from prgcn_modules.nn.mmfgcn import MMFGCN, PointMLP
 from prgcn_modules.nn.prn import PRN, PointDiscriminator, PRNOutput
 
@@ -238,7 +239,10 @@ class AdaptedDenseFusion(nn.Module):
     Attributes:
         host: the wrapped host; prn, mmfgcn: the injected modules or None.
         projection: ``Linear(d, F)`` after MMF-GCN when its width ``d`` differs from the heads'
-            ``F`` (1408), else None.
+            ``F`` (1408) and ``project`` is on, else None.
+        point_colour: MMF-GCN's node features get each point's own pixel colour (centred,
+            :func:`~prgcn_modules.nn.heads.chosen_colours`) beside the host's embedding.
+        feature_channels: the width of :meth:`features` (1408, or MMF-GCN's ``d`` unprojected).
         refined_code: :class:`RefinedCloudCode` (PRN without MMF-GCN), else None.
         discriminator: PRN's point discriminator (``adversarial=True``), else None.
         spec: the :class:`HostSpec` read at wrap time.
@@ -254,6 +258,8 @@ class AdaptedDenseFusion(nn.Module):
         lam: float = 0.05,
         beta: float = 0.95,
         code_channels: tuple[int, ...] = (64, 128, 256),
+        point_colour: bool = False,
+        project: bool = True,
     ) -> None:
         super().__init__()
         spec = check_host(host)
@@ -271,12 +277,22 @@ class AdaptedDenseFusion(nn.Module):
                     f"prn.num_points must equal host.num_points = {spec.num_points} (PRN refines "
                     f"the host's raw cloud); got {prn_points}: build PRN({spec.num_points}, ...)"
                 )
+        for name, flag in (("point_colour", point_colour), ("project", project)):
+            if not isinstance(flag, bool):
+                raise InputError(f"{name} must be true or false; got {flag!r}")
+        if point_colour and mmfgcn is None:
+            raise InputError(
+                "point_colour gives MMF-GCN each point's colour: it needs mmfgcn=... (the host's "
+                "own feat reads its 32-channel embedding only)"
+            )
         if mmfgcn is not None:
-            if mmfgcn.rgb_channels != spec.emb_channels:
+            width = spec.emb_channels + (3 if point_colour else 0)
+            if mmfgcn.rgb_channels != width:
+                colour = " + 3 (point_colour: each point's colour)" if point_colour else ""
                 raise InputError(
                     f"mmfgcn.rgb_channels must equal the host's embedding width "
-                    f"{spec.emb_channels} (host.feat.e_conv1.in_channels); got "
-                    f"{mmfgcn.rgb_channels}"
+                    f"{spec.emb_channels} (host.feat.e_conv1.in_channels){colour} = {width}; "
+                    f"got {mmfgcn.rgb_channels}"
                 )
             if mmfgcn.use_refined != (prn is not None):
                 need = (
@@ -292,10 +308,16 @@ class AdaptedDenseFusion(nn.Module):
         self.prn = prn
         self.mmfgcn = mmfgcn
         self.lam, self.beta = float(lam), float(beta)
+        self.point_colour = point_colour
         self.projection = (
             nn.Linear(mmfgcn.out_channels, spec.feature_channels)
-            if mmfgcn is not None and mmfgcn.out_channels != spec.feature_channels
+            if project and mmfgcn is not None and mmfgcn.out_channels != spec.feature_channels
             else None
+        )
+        self.feature_channels = (
+            mmfgcn.out_channels
+            if mmfgcn is not None and self.projection is None
+            else spec.feature_channels
         )
         self.refined_code = (
             RefinedCloudCode(spec.feature_channels, channels=tuple(code_channels))
@@ -348,12 +370,26 @@ class AdaptedDenseFusion(nn.Module):
         load_module_state(self.host, strip_module_prefix(state_dict), name="host", source=source)
 
     def features(
-        self, points: torch.Tensor, emb: torch.Tensor, refined: PRNOutput | None
+        self,
+        points: torch.Tensor,
+        emb: torch.Tensor,
+        refined: PRNOutput | None,
+        colours: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``(B, F, N)`` per-point features for the host's heads (checked inputs)."""
+        """``(B, F, N)`` per-point features for the host's heads (checked inputs;
+        ``F`` = :attr:`feature_channels`). ``colours`` ``(B, N, 3)``: each point's centred
+        colour (:func:`~prgcn_modules.nn.heads.chosen_colours`), needed with ``point_colour``."""
         if self.mmfgcn is not None:
+            nodes = emb.transpose(1, 2)  # (B, N, C)
+            if self.point_colour:
+                if colours is None:
+                    raise InputError(
+                        "features needs colours=chosen_colours(img, choose, dtype) when the "
+                        "adapter was built with point_colour=True"
+                    )
+                nodes = torch.cat([nodes, colours.to(nodes.dtype)], dim=-1)
             fused = self.mmfgcn(
-                points, emb.transpose(1, 2), None if refined is None else refined.fine
+                points, nodes, None if refined is None else refined.fine
             )  # (B, N, d)
             if self.projection is not None:
                 fused = self.projection(fused)  # (B, N, F)
@@ -379,8 +415,15 @@ class AdaptedDenseFusion(nn.Module):
         size = getattr(self.host, "texture_size", None)  # a user's host may lack it
         emb = gather_embedding(self.host.cnn, img, choose, crop_sizes, texture_size=size)
         emb = emb.to(points.dtype)
+        if self.feature_channels != self.spec.feature_channels:
+            raise InputError(
+                f"this adapter's features are MMF-GCN's {self.feature_channels} channels "
+                f"(attach(project=False)); the host's heads read {self.spec.feature_channels}: "
+                "call features() with a head of your own, or attach with project=True"
+            )
         refined = self.prn(points) if self.prn is not None else None
-        features = self.features(points, emb, refined)
+        colours = chosen_colours(img, choose, points.dtype) if self.point_colour else None
+        features = self.features(points, emb, refined, colours)
         pred_r, pred_t, pred_c = run_heads(self.host, features, obj)
         return AdaptedOutput(pred_r, pred_t, pred_c, emb.detach(), refined)
 
@@ -421,6 +464,8 @@ def attach(
     lam: float = 0.05,
     beta: float = 0.95,
     code_channels: tuple[int, ...] = (64, 128, 256),
+    point_colour: bool = False,
+    project: bool = True,
 ) -> AdaptedDenseFusion:
     """Inject PRN and/or MMF-GCN into a DenseFusion-style host without editing it.
 
@@ -434,6 +479,11 @@ def attach(
             L_adv); False: Chamfer only.
         lam, beta: λ, β of ``L_prn = λ L_adv + β L_mr``.
         code_channels: widths of :class:`RefinedCloudCode`'s point MLP (PRN without MMF-GCN).
+        point_colour: MMF-GCN's node features also get each point's own pixel colour (then
+            ``mmfgcn.rgb_channels`` = the embedding width + 3), as PR-GCN's ``point_colour``.
+        project: map MMF-GCN's ``d`` channels to the host's 1408 (its heads' width) by a
+            Linear layer; False keeps ``d`` for a head of your own (``features()``; the host's
+            own heads are then refused).
 
     Returns:
         :class:`AdaptedDenseFusion`: the host's forward signature and outputs.
@@ -451,4 +501,6 @@ def attach(
         lam=lam,
         beta=beta,
         code_channels=code_channels,
+        point_colour=point_colour,
+        project=project,
     )

@@ -98,6 +98,7 @@ class DenseFusionPoseConfig:
     head: str = "hypotheses"  # DenseFusion's per-point poses; "coordinates": coordinates + fit
     coordinate_weight: float = 1.0  # weight of the dense coordinate + vote loss (coordinates)
     colour_skip: bool = False  # the pose head also sees each point's own pixel colour
+    point_colour: bool = False  # MMF-GCN's nodes also get each point's colour (with MMF-GCN)
     xyz_scale: float | None = None  # None: feat sees camera-frame metres; s: centred, / s m
 
 
@@ -215,7 +216,9 @@ class DenseFusionPoseModel(nn.Module):
         num_refined_samples, prn_latent_channels, prn_fc_channels, prn_code_channels,
         fused_channels, code_channels, lam, beta, mu, w, pose_form, refine_margin,
         decay_margin, decay_rate, distance_momentum, head, coordinate_weight, colour_skip,
-        xyz_scale.
+        point_colour, xyz_scale. With ``head="coordinates"`` the coordinate head reads
+        MMF-GCN's ``d`` channels as they are (``attach(project=False)``): the projection to
+        1408 exists for DenseFusion's own heads.
         texture_encoder: optional replacement of the PSPNet-ResNet18 ``cnn`` (any module
             ``(B, 3, H, W)`` in [0, 1] → ``(B, 32, H, W)``); not part of the config.
 
@@ -258,6 +261,13 @@ class DenseFusionPoseModel(nn.Module):
             raise InputError(
                 "colour_skip needs head='coordinates' (DenseFusion's own heads take the host's "
                 "1408 feature channels only)"
+            )
+        if not isinstance(config.point_colour, bool):
+            raise InputError(f"point_colour must be true or false; got {config.point_colour!r}")
+        if config.point_colour and config.variant not in ("densefusion+mmfgcn", "densefusion+both"):
+            raise InputError(
+                "point_colour gives MMF-GCN each point's colour: it needs variant "
+                f"'densefusion+mmfgcn' or 'densefusion+both'; got {config.variant!r}"
             )
         check_positive_int(config.refine_iterations, "refine_iterations", minimum=0)
         for name in ("lam", "beta", "mu", "w", "coordinate_weight"):
@@ -320,7 +330,7 @@ class DenseFusionPoseModel(nn.Module):
             )
             mmfgcn = (
                 MMFGCN(
-                    32,
+                    32 + (3 if config.point_colour else 0),
                     k=config.k,
                     num_refined_samples=config.num_refined_samples,
                     use_refined=use_prn,
@@ -336,6 +346,8 @@ class DenseFusionPoseModel(nn.Module):
                 lam=config.lam,
                 beta=config.beta,
                 code_channels=config.code_channels,
+                point_colour=config.point_colour,
+                project=config.head != "coordinates",
             )
         else:
             self.net = host
@@ -343,7 +355,13 @@ class DenseFusionPoseModel(nn.Module):
         # dense coordinate head in place of the host's three pose heads, which stay unused
         self.coordinate_head = (
             CoordinateHead(
-                DenseFusionFeat.out_channels + (3 if config.colour_skip else 0), num_objects
+                (
+                    self.net.feature_channels
+                    if isinstance(self.net, AdaptedDenseFusion)
+                    else DenseFusionFeat.out_channels
+                )
+                + (3 if config.colour_skip else 0),
+                num_objects,
             )
             if config.head == "coordinates"
             else None
@@ -540,7 +558,8 @@ class DenseFusionPoseModel(nn.Module):
         refined = None
         if isinstance(net, AdaptedDenseFusion):
             refined = net.prn(points) if net.prn is not None else None
-            features = net.features(points, emb, refined)  # (B, F, N)
+            colours = chosen_colours(img, choose, points.dtype) if net.point_colour else None
+            features = net.features(points, emb, refined, colours)  # (B, F, N)
         else:
             features = host.feat(host_geometry(host, points), emb)
         features = features.transpose(1, 2)  # (B, N, F)

@@ -206,6 +206,11 @@ _DENSEFUSION = {
     "prn_fc_channels": 512,
     "prn_code_channels": 256,
 }
+# With MMF-GCN, its nodes also get each point's colour (PR-GCN's point_colour), and the
+# coordinate head reads MMF-GCN's 256 channels unprojected (the study's head): at 320 steps,
+# seed 0, DenseFusion w/ MMF-GCN went from 14.0 to 34.8 % ADD(-S) < 0.1 d, w/ both from 18.7
+# to 22.7 (docs/studies.md).
+_DENSEFUSION_MMFGCN = {**_DENSEFUSION, "point_colour": True}
 _PVN3D: dict[str, Any] = {}  # PVN3DPoseConfig's defaults are CPU-sized (n_scene 2,048)
 # A scene step (a whole 320 x 240 frame) costs several object steps, and scene evaluation
 # clusters votes per frame: fewer frames per step and half the evaluation samples. fp32: bf16
@@ -255,13 +260,13 @@ STUDIES: dict[str, Study] = {
                 Variant(
                     "densefusion+mmfgcn",
                     "DenseFusion w/ MMF-GCN",
-                    {"type": "densefusion+mmfgcn", **_DENSEFUSION},
+                    {"type": "densefusion+mmfgcn", **_DENSEFUSION_MMFGCN},
                     {"adds_auc": 93.5, "adds_below": 97.2},
                 ),
                 Variant(
                     "densefusion+both",
                     "DenseFusion w/ PRN + MMF-GCN",
-                    {"type": "densefusion+both", **_DENSEFUSION},
+                    {"type": "densefusion+both", **_DENSEFUSION_MMFGCN},
                     {"adds_auc": 94.9, "adds_below": 98.1},
                 ),
                 Variant(

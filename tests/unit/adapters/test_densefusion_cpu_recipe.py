@@ -186,3 +186,78 @@ def test_host_geometry_centres_and_scales_only_when_the_host_asks():
 def test_a_bad_xyz_scale_is_refused_naming_it(value):
     with pytest.raises(InputError, match="xyz_scale"):
         build("densefusion", xyz_scale=value)
+
+
+@pytest.mark.parametrize("variant", ["densefusion+mmfgcn", "densefusion+both"])
+def test_under_the_coordinate_head_mmfgcn_is_read_unprojected(variant):
+    fused = build(variant, head="coordinates").net
+    assert fused.projection is None
+    d = fused.mmfgcn.out_channels
+    assert fused.feature_channels == d
+    model = build(variant, **COORDS)
+    assert model.coordinate_head.in_channels == d + 3
+    assert build(variant).net.projection.out_features == 1408  # DenseFusion's heads: projected
+
+
+@pytest.mark.parametrize("variant", ["densefusion+mmfgcn", "densefusion+both"])
+def test_point_colour_gives_mmfgcn_each_chosen_pixels_colour(variant):
+    model = build(variant, point_colour=True, **COORDS).eval()
+    mmfgcn = model.net.mmfgcn
+    assert mmfgcn.rgb_channels == model.net.spec.emb_channels + 3
+    seen = {}
+
+    def keep(module, args):
+        seen["nodes"] = args[1]
+
+    mmfgcn.register_forward_pre_hook(keep)
+    batch = batch_of([0, 1])
+    output = forward_batch(model, batch)
+    w = batch["rgb_crop"].shape[-1]
+    for b in range(2):
+        for n in (0, 5, NUM_POINTS - 1):
+            pixel = int(batch["choose"][b, n])
+            colour = batch["rgb_crop"][b, :, pixel // w, pixel % w] - 0.5
+            torch.testing.assert_close(seen["nodes"][b, n, -3:], colour)
+    # the colours matter: another colour at the chosen pixels moves the coordinates
+    brighter = dict(batch, rgb_crop=(batch["rgb_crop"] * 0.5 + 0.25))
+    assert not torch.allclose(forward_batch(model, brighter).coordinates, output.coordinates)
+    model.train()
+    model.loss(forward_batch(model, batch), batch).total.backward()
+    assert all(p.grad is not None for p in mmfgcn.parameters() if p.requires_grad)
+
+
+def test_point_colour_is_refused_without_mmfgcn_naming_the_variants():
+    for variant in ("densefusion", "densefusion+prn"):
+        with pytest.raises(InputError, match="point_colour.*'densefusion\\+mmfgcn'"):
+            build(variant, point_colour=True, **COORDS)
+    with pytest.raises(InputError, match="point_colour must be true or false"):
+        build("densefusion+mmfgcn", point_colour="yes", **COORDS)
+
+
+def test_attach_checks_point_colour_and_project_against_the_host():
+    from prgcn_modules.adapters.densefusion import DenseFusionNet, attach
+    from prgcn_modules.nn import MMFGCN, PRN
+
+    host = DenseFusionNet(NUM_POINTS, 3)
+    with pytest.raises(InputError, match="needs mmfgcn"):
+        attach(host, prn=PRN(NUM_POINTS, 16), point_colour=True)
+    narrow = MMFGCN(32, k=4, use_refined=False, fc_channels=(16,))
+    with pytest.raises(InputError, match=r"\+ 3 \(point_colour.*= 35; got 32"):
+        attach(host, mmfgcn=narrow, point_colour=True)
+    unprojected = attach(
+        host,
+        mmfgcn=MMFGCN(35, k=4, use_refined=False, fc_channels=(16,)),
+        point_colour=True,
+        project=False,
+    )
+    assert unprojected.projection is None and unprojected.feature_channels == 16
+    points = torch.randn(2, NUM_POINTS, 3) * 0.03 + torch.tensor([0.0, 0.0, 0.7])
+    emb = torch.randn(2, 32, NUM_POINTS)
+    colours = torch.rand(2, NUM_POINTS, 3) - 0.5
+    assert unprojected.features(points, emb, None, colours).shape == (2, 16, NUM_POINTS)
+    with pytest.raises(InputError, match="needs colours="):
+        unprojected.features(points, emb, None)
+    img = torch.rand(2, 3, 24, 32)
+    choose = torch.randint(0, 24 * 32, (2, NUM_POINTS))
+    with pytest.raises(InputError, match="project=True"):
+        unprojected(img, points, choose, torch.zeros(2, dtype=torch.long))
