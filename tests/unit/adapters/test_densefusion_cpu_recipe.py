@@ -236,6 +236,7 @@ def test_point_colour_is_refused_without_mmfgcn_naming_the_variants():
 
 def test_attach_checks_point_colour_and_project_against_the_host():
     from prgcn_modules.adapters.densefusion import DenseFusionNet, attach
+
     from prgcn_modules.nn import MMFGCN, PRN
 
     host = DenseFusionNet(NUM_POINTS, 3)
