@@ -21,8 +21,10 @@ $(STAMP): pyproject.toml Makefile
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# One torch thread unless OMP_NUM_THREADS says otherwise: the suite's tensors are small, and on
+# the 2-core development machine one thread ran it in 14 min 20 s against 16-19 min with two.
 test: lint
-	$(BIN)/pytest
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(BIN)/pytest
 
 demo: $(STAMP)
 	$(BIN)/prgcn demo
