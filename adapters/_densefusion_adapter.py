@@ -409,18 +409,18 @@ class AdaptedDenseFusion(nn.Module):
         *,
         crop_sizes: torch.Tensor | None = None,
     ) -> AdaptedOutput:
-        img, points, choose, obj, crop_sizes = check_host_inputs(
-            self.host, img, points, choose, obj, crop_sizes
-        )
-        size = getattr(self.host, "texture_size", None)  # a user's host may lack it
-        emb = gather_embedding(self.host.cnn, img, choose, crop_sizes, texture_size=size)
-        emb = emb.to(points.dtype)
         if self.feature_channels != self.spec.feature_channels:
             raise InputError(
                 f"this adapter's features are MMF-GCN's {self.feature_channels} channels "
                 f"(attach(project=False)); the host's heads read {self.spec.feature_channels}: "
                 "call features() with a head of your own, or attach with project=True"
             )
+        img, points, choose, obj, crop_sizes = check_host_inputs(
+            self.host, img, points, choose, obj, crop_sizes
+        )
+        size = getattr(self.host, "texture_size", None)  # a user's host may lack it
+        emb = gather_embedding(self.host.cnn, img, choose, crop_sizes, texture_size=size)
+        emb = emb.to(points.dtype)
         refined = self.prn(points) if self.prn is not None else None
         colours = chosen_colours(img, choose, points.dtype) if self.point_colour else None
         features = self.features(points, emb, refined, colours)
