@@ -263,14 +263,16 @@ def run_render_depth(args: argparse.Namespace) -> int:
 
 # -- study -------------------------------------------------------------------------------------
 
-_STUDY_NAMES = ("generalization", "ablation", "prn-loss", "segmentation")  # engine.study.STUDIES
+_STUDY_NAMES = ("ablation", "generalization", "segmentation", "prn-loss")  # configs/studies
 
-_STUDY_EPILOG = """studies (prgcn study --list shows each one's variants and the paper's numbers):
+_STUDY_EPILOG = """studies (configs/studies/*.yaml; prgcn study --list shows each one's variants and the
+paper's numbers):
+  ablation        Table 5: DGCNN baseline, + PRN, + MMF-GCN, full PR-GCN; ADD(-S)
   generalization  Table 6: DenseFusion-style and PVN3D-style hosts with and without PRN /
                   MMF-GCN; ADD-S AUC and ADD-S < 2 cm
-  ablation        Table 5: DGCNN baseline, + PRN, + MMF-GCN, full PR-GCN; ADD(-S)
-  prn-loss        Table 8: without PRN, PRN-SR, PRN-MR; ADD(-S)
   segmentation    Table 7: PR-GCN and DenseFusion with GT masks and PVN3D-segmenter masks
+  prn-loss        Table 8: without PRN, PRN-SR, PRN-MR; ADD-S AUC and ADD-S < 2 cm
+A study file of one's own (the same keys) runs as prgcn study FILE.yaml.
 
 Each (variant, seed) is one engine training run in OUT/VARIANT/seed-S; rerunning the same
 command keeps finished runs and resumes an interrupted one from its last checkpoint. The table
@@ -287,7 +289,7 @@ def _configure_study(parser: argparse.ArgumentParser) -> None:
         nargs="?",
         default=None,
         metavar="NAME",
-        help="the study: " + ", ".join(_STUDY_NAMES),
+        help="the study: " + ", ".join(_STUDY_NAMES) + ", or a study file (FILE.yaml)",
     )
     parser.add_argument(
         "--out",

@@ -37,10 +37,12 @@ from typing import Any, TypeVar
 
 from ..errors import ConfigError
 from ..io import atomic_write_text
+from .config_files import merge_into, read_config_file
 
 __all__ = [
     "DEFAULT_MODEL_TYPE",
     "cpu_has_native_bf16",
+    "resolve_auto_bf16",
     "SynthConfig",
     "DataConfig",
     "OptimConfig",
@@ -154,7 +156,8 @@ class TrainConfig:
     max_steps_per_epoch: int | None = None  # cut epochs short (smoke runs); None: full epochs
     time_budget_s: float | None = None  # stop after the step that crosses it, checkpoint, eval
     seed: int = 0  # weights, data order (a pure function of seed and epoch), augmentation
-    bf16: bool = False  # bfloat16 autocast for forward passes (CPU and CUDA)
+    bf16: bool = False  # bfloat16 autocast for forward passes (CPU and CUDA); a file's "auto":
+    # on where the CPU computes bf16 natively (cpu_has_native_bf16), resolved when it is read
     device: str = "auto"  # "auto" (cuda:LOCAL_RANK when available, else cpu), "cpu", "cuda:0"
     num_threads: int | None = None  # torch intra-op threads; None leaves torch's choice
     checkpoint_every_steps: int = 0  # also checkpoint inside an epoch; 0: only at epoch ends
@@ -463,43 +466,6 @@ def apply_overrides(data: Mapping[str, Any], overrides: Iterable[str]) -> dict[s
     return result
 
 
-def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a YAML (``.yaml``/``.yml``) or JSON (``.json``) file into a mapping."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file {path} does not exist")
-    text = path.read_text(encoding="utf-8")
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".json":
-            data = json.loads(text)
-        elif suffix in (".yaml", ".yml"):
-            try:
-                import yaml
-            except ImportError as error:  # pragma: no cover - PyYAML is normally installed
-                try:  # JSON is YAML: what save_config writes without PyYAML
-                    data = json.loads(text)
-                except json.JSONDecodeError:
-                    raise ConfigError(
-                        f"reading {path} needs PyYAML (pip install pyyaml)"
-                    ) from error
-            else:
-                data = yaml.safe_load(text)
-        else:
-            raise ConfigError(f"config file {path} must end in .yaml, .yml or .json")
-    except ConfigError:
-        raise
-    except Exception as error:  # json.JSONDecodeError, yaml.YAMLError
-        raise ConfigError(
-            f"config file {path} is not valid {suffix[1:].upper()}: {error}"
-        ) from error
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {path} must hold a mapping; got {type(data).__name__}")
-    return data
-
-
 def load_config(
     path: str | os.PathLike[str] | None = None,
     *,
@@ -519,16 +485,24 @@ def load_config(
     if path is not None:
         merge_into(data, read_config_file(path))
     data = apply_overrides(data, overrides)
-    return config_from_dict(cls, data)
+    return config_from_dict(cls, resolve_auto_bf16(data))
 
 
-def merge_into(into: dict[str, Any], update: Mapping[str, Any]) -> None:
-    """Merge ``update`` into ``into`` in place, nested mappings key by key."""
-    for key, value in update.items():
-        if isinstance(value, Mapping) and isinstance(into.get(key), dict):
-            merge_into(into[key], value)
-        else:
-            into[key] = value
+AUTO = "auto"
+
+
+def resolve_auto_bf16(data: dict[str, Any]) -> dict[str, Any]:
+    """``train.bf16: auto`` → :func:`cpu_has_native_bf16` (in place; ``data`` is returned).
+
+    The demo's recipe says ``auto``: bfloat16 autocast where the CPU computes it natively (1.7x
+    the fp32 steps with AMX), fp32 where it would be emulated (10x slower on AVX2). The resolved
+    config, as every run writes it, holds the boolean that was used. On a GPU, say true or false.
+    """
+    train = data.get("train")
+    if isinstance(train, dict) and isinstance(train.get("bf16"), str):
+        if train["bf16"].strip().lower() == AUTO:
+            train["bf16"] = cpu_has_native_bf16()
+    return data
 
 
 def save_config(config: Any, path: str | os.PathLike[str]) -> Path:
@@ -565,9 +539,7 @@ class _Range:
             return False
         if self.low is not None and (value <= self.low if self.low_open else value < self.low):
             return False
-        if self.high is not None and (
-            value >= self.high if self.high_open else value > self.high
-        ):
+        if self.high is not None and (value >= self.high if self.high_open else value > self.high):
             return False
         return value not in (float("inf"), float("-inf"))
 

@@ -1,8 +1,8 @@
 """``prgcn demo``: generate a small synthetic dataset, train PR-GCN briefly, evaluate, report.
 
-With no arguments, on a fresh machine: the synthetic BOP dataset of :data:`DEMO_CONFIG`
-(built-in procedural objects, rendered depth with sensor noise) is generated once into the
-user's cache folder (``$XDG_CACHE_HOME/prgcn_modules`` or ``~/.cache/prgcn_modules``), PR-GCN
+With no arguments, on a fresh machine: the synthetic BOP dataset of the demo's recipe
+(``configs/demo.yaml``, shipped with the package; :data:`DEMO_CONFIG`; built-in procedural
+objects, rendered depth with sensor noise) is generated once into the user's cache folder (``$XDG_CACHE_HOME/prgcn_modules`` or ``~/.cache/prgcn_modules``), PR-GCN
 trains under a time budget (7.5 minutes of training on 2 CPU cores; ``--quick``: about one
 minute, for CI), then it is evaluated on the test split and the per-object table is printed.
 The output folder (default ``out/demo``) holds the run's config, checkpoints, metrics log,
@@ -22,101 +22,45 @@ from pathlib import Path
 from typing import Any
 
 from ..io import atomic_write_text
-from .config import RunConfig, cpu_has_native_bf16, load_config
+from .config import RunConfig, load_config, resolve_auto_bf16
+from .config_files import read_config_file, shipped_recipes_dir
 from .datasets import ensure_dataset, synth_dataset_path
 from .runlog import format_seconds, format_table
 
-__all__ = ["DEMO_CONFIG", "QUICK_CONFIG", "DemoResult", "demo_config", "run_demo"]
+__all__ = [
+    "DEMO_CONFIG",
+    "DEMO_RECIPE",
+    "QUICK_CONFIG",
+    "QUICK_RECIPE",
+    "DemoResult",
+    "demo_config",
+    "run_demo",
+]
 
-# A small but complete PR-GCN (PRN, MMF-GCN, texture encoder, pose heads) on small images,
-# trained on its time budget: epochs are short (max_steps_per_epoch) so that the validation
-# curve has points, and there are more of them than the budget allows, so the budget ends the
-# run. Each choice below was measured (docs/engine.md, "Learning in a CPU budget").
-DEMO_CONFIG: dict[str, Any] = {
-    "output_dir": "out/demo",
-    "model": {
-        "num_refined": 128,  # M (paper 512): 16 coarse, 32 mid, 128 fine points
-        "num_refined_samples": 64,  # FPS samples of the refined cloud (paper 100)
-        "k": 16,  # graph neighbours (paper 30)
-        "fused_channels": [256, 256],  # T widths (d = 256)
-        "texture_size": 32,  # every crop resized to 32 x 32: one cheap encoder call per batch
-        "head": "coordinates",  # dense object coordinates + rigid fit (engine.md, Learning)
-        "translation": "offset",  # each point votes for the object's origin
-        "coordinate_weight": 10.0,  # the dense terms lead; ADD through the fit follows
-        "point_colour": True,  # each point's own pixel colour beside the texture features
-        "colour_skip": True,  # and beside the fused features at the pose head
-    },
-    "data": {
-        "preset": "builtin",  # the built-in objects' names (box, can, ...) in every table
-        "num_points": 100,  # N as the paper
-        "num_model_points": 200,
-        "num_gt_points": 256,
-        "synth": {
-            "num_scenes": 100,  # 75 train scenes x 8 frames x 4 objects = 2,400 samples
-            "frames_per_scene": 8,
-            "seed": 0,
-            "options": {"width": 320, "height": 240, "objects_per_frame": 4},
-        },
-    },
-    "train": {
-        "epochs": 1000,  # more than the budget allows: the budget ends the run
-        "max_steps_per_epoch": 40,  # an "epoch" of 640 samples, then a validation point
-        "batch_size": 16,
-        "prn_batch_size": 16,
-        "time_budget_s": 450.0,  # stop after the step that crosses it, then evaluate
-        "checkpoint_every_steps": 0,  # at epoch ends and at the budget
-        "keep_last": 1,
-        "log_every_steps": 10,
-        "val_samples": 96,
-        # bfloat16 autocast where the CPU computes it natively: 1.7x the fp32 steps with AMX;
-        # on a CPU without (AVX2 only) it is emulated and 10x slower, so fp32 there
-        "bf16": cpu_has_native_bf16(),
-        "optim": {"lr": 1e-3, "schedule": "cosine", "warmup_steps": 40, "grad_clip_norm": 10.0},
-    },
-    "eval": {"batch_size": 32},
-}
-
-# --quick: the same pipeline in about a minute (a smoke test, nothing learnt to speak of).
-QUICK_CONFIG: dict[str, Any] = {
-    "output_dir": "out/demo-quick",
-    "data": {
-        "synth": {
-            "num_scenes": 4,
-            "frames_per_scene": 4,
-            "options": {"width": 320, "height": 240, "objects_per_frame": 3},
-        }
-    },
-    "train": {
-        "epochs": 3,
-        "batch_size": 4,
-        "prn_batch_size": 8,
-        "schedule": {"prn_epochs": 1, "alternate_epochs": 1},
-        "time_budget_s": 45.0,
-        "max_steps_per_epoch": 6,
-        "checkpoint_every_steps": 0,
-        "val_samples": 8,
-        "optim": {"warmup_steps": 4},
-    },
-    "eval": {"max_samples": 24},
-}
+DEMO_RECIPE = "demo.yaml"
+"""The demo's recipe: ``configs/demo.yaml``, shipped with the package (each choice in it was
+measured, docs/engine.md, "Learning in a CPU budget")."""
+QUICK_RECIPE = "demo-quick.yaml"
+"""``--quick``: ``configs/demo-quick.yaml``, the same pipeline in about a minute."""
 
 
-def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
-    merged = dict(base)
-    for key, value in update.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _merge(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
+def _recipe(name: str) -> dict[str, Any]:
+    return resolve_auto_bf16(read_config_file(shipped_recipes_dir() / name))
+
+
+DEMO_CONFIG: dict[str, Any] = _recipe(DEMO_RECIPE)
+"""The demo's recipe as read (``train.bf16: auto`` resolved for this machine)."""
+QUICK_CONFIG: dict[str, Any] = _recipe(QUICK_RECIPE)
+"""The ``--quick`` recipe as read: the demo's, with its own smaller dataset and epochs."""
 
 
 def demo_config(
     *, quick: bool = False, config_path: str | Path | None = None, overrides: Sequence[str] = ()
 ) -> RunConfig:
     """The demo's :class:`RunConfig` (``--quick`` variant), then a file and ``--set``s."""
-    base = _merge(DEMO_CONFIG, QUICK_CONFIG) if quick else DEMO_CONFIG
-    return load_config(config_path, base=base, overrides=overrides)
+    return load_config(
+        config_path, base=QUICK_CONFIG if quick else DEMO_CONFIG, overrides=overrides
+    )
 
 
 @dataclass

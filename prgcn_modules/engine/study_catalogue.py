@@ -1,16 +1,21 @@
-"""The catalogue of studies, as data: :class:`Variant`, :class:`Study`, :data:`STUDIES` (the
-paper's tables), and picking studies, seeds and variants (:mod:`prgcn_modules.engine.study`).
+"""The catalogue of studies: :class:`Variant`, :class:`Study`, :data:`STUDIES` (the paper's
+tables, read from the shipped study files ``configs/studies/*.yaml``), :func:`load_study` for a
+study file of one's own, and picking studies, seeds and variants
+(:mod:`prgcn_modules.engine.study`).
 """
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from .demo import DEMO_CONFIG
+from .config import resolve_auto_bf16
+from .config_files import read_config_file, resolve_bases, shipped_recipes_dir
 
 LEARN_MARGIN = 5.0
 """Points (percent) by which a variant's :data:`LEARN_METRIC` must beat the trivial baseline's
@@ -44,9 +49,6 @@ METRIC_TITLES = {
 """The report-row fields (:class:`prgcn_modules.report.ReportRow`) a study can tabulate, with
 their column titles."""
 
-DEFAULT_BUDGET_S = 240.0
-"""Training seconds per (variant, seed) by default: the six generalization variants x three
-seeds x (240 s + evaluation) fit in about 80 minutes on 2 CPU cores."""
 DEFAULT_SEEDS = (0, 1, 2)
 """The seeds of a study by default (``--seeds 3``): three, so that the spread exists and the
 standard error of a difference is not the spread of a single pair."""
@@ -177,241 +179,137 @@ class Study:
 
 
 # ---------------------------------------------------------------------------------------------
-# the studies
+# the studies, read from the shipped recipes (configs/studies/*.yaml, configs/study-runs.yaml)
 
-# The demo's small PR-GCN (engine/demo.py: every choice measured to learn in a CPU budget).
-_PRGCN = {"type": "prgcn", **DEMO_CONFIG["model"]}
-# The DenseFusion-style host with CPU-sized PRN / MMF-GCN parts (the same M, k, d as _PRGCN).
-# Its RGB branch is CPU-sized as the demo's: every crop resized to 32 x 32 (one encoder call
-# per batch instead of one per crop size) and the PR-GCN texture encoder's widths (DenseFusion:
-# 512 / 1024 / 256, 64, 64): 26 samples/s against 9 as DenseFusion's (2 cores, fp32).
-# Its pose head is the CPU recipe's (docs/adapters.md, "The CPU recipe"): DenseFusion's
-# per-point hypotheses learnt no rotation in the budget (ADD(-S) < 0.1 d 2.5 % after ~430
-# steps); the host's features through the dense coordinate head, each point's colour beside
-# them and the geometry centred in 0.1 m units reached 32.4 % against the baseline's 0 % in 320.
-_DENSEFUSION = {
-    "head": "coordinates",
-    "colour_skip": True,
-    "coordinate_weight": 10.0,
-    "xyz_scale": 0.1,
-    "texture_size": 32,
-    "texture_pyramid_channels": 128,
-    "texture_psp_channels": 256,
-    "texture_up_channels": [128, 64],
-    "num_refined": 128,
-    "num_refined_samples": 64,
-    "k": 16,
-    "fused_channels": [256, 256],
-    "prn_latent_channels": 512,
-    "prn_fc_channels": 512,
-    "prn_code_channels": 256,
-}
-# With MMF-GCN, its nodes also get each point's colour (PR-GCN's point_colour), and the
-# coordinate head reads MMF-GCN's 256 channels unprojected (the study's head): at 320 steps,
-# seed 0, DenseFusion w/ MMF-GCN went from 14.0 to 34.8 % ADD(-S) < 0.1 d, w/ both from 18.7
-# to 22.7 (docs/studies.md).
-_DENSEFUSION_MMFGCN = {**_DENSEFUSION, "point_colour": True}
-_PVN3D: dict[str, Any] = {}  # PVN3DPoseConfig's defaults are CPU-sized (n_scene 2,048)
-# A scene step (a whole 320 x 240 frame) costs several object steps, and scene evaluation
-# clusters votes per frame: fewer frames per step and half the evaluation samples. fp32: bf16
-# autocast of the PointNet++ branch runs (tested) but its speed on CPU is not measured.
-_PVN3D_SETTINGS = ("train.batch_size=4", "eval.max_samples=160", "train.bf16=false")
+STUDY_KEYS = (
+    "name",
+    "title",
+    "paper_table",
+    "paper_dataset",
+    "paper_metrics",
+    "reference",
+    "description",
+    "primary_metric",
+    "variants",
+    "anchors",
+)
+"""The keys of a study file; ``anchors`` holds YAML anchors the variants refer to (ignored)."""
+VARIANT_KEYS = ("name", "label", "model", "paper", "reference", "eval", "reuse", "settings")
+"""The keys of one entry of a study file's ``variants``."""
+
+
+def _check_keys(data: Mapping[str, Any], known: Sequence[str], where: str) -> None:
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {', '.join(known)}")
+
+
+def _variant_from(data: Any, path: Path, index: int) -> Variant:
+    where = f"study file {path}, variants[{index}]"
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: must be a mapping; got {type(data).__name__}")
+    if isinstance(data.get("name"), str):
+        where += f" ({data['name']!r})"
+    _check_keys(data, VARIANT_KEYS, where)
+    for key in ("name", "label"):
+        if not isinstance(data.get(key), str):
+            raise ConfigError(f"{where}: {key!r} must be a string; got {data.get(key)!r}")
+    for key in ("model", "paper", "eval"):
+        if not isinstance(data.get(key, {}), Mapping):
+            raise ConfigError(f"{where}: {key!r} must be a mapping; got {data[key]!r}")
+    settings = data.get("settings", [])
+    if not isinstance(settings, list) or not all(isinstance(x, str) for x in settings):
+        raise ConfigError(f"{where}: 'settings' must be a list of KEY=VALUE strings")
+    model = resolve_bases(data.get("model", {}), here=path.parent, where=("model",), named_by=where)
+    return Variant(
+        name=data["name"],
+        label=data["label"],
+        model=model,
+        paper={str(k): (None if v is None else float(v)) for k, v in data.get("paper", {}).items()},
+        reference=data.get("reference"),
+        eval=dict(data.get("eval", {})),
+        reuse=data.get("reuse"),
+        settings=tuple(settings),
+    )
+
+
+def load_study(path: str | os.PathLike[str]) -> Study:
+    """The :class:`Study` of a study file (``configs/studies/*.yaml``, or a user's own, which
+    ``prgcn study FILE.yaml`` runs). A variant's ``model`` may start from another file's
+    ``model`` section (``base: ../demo.yaml``, see :mod:`~prgcn_modules.engine.config_files`).
+
+    Raises:
+        ConfigError: a missing file, an unknown or missing key, or what :class:`Study` refuses.
+    """
+    path = Path(path)
+    data = read_config_file(path)
+    where = f"study file {path}"
+    _check_keys(data, STUDY_KEYS, where)
+    missing = [
+        k
+        for k in ("name", "title", "paper_table", "paper_metrics", "reference", "variants")
+        if k not in data
+    ]
+    if missing:
+        raise ConfigError(f"{where}: missing key(s) {missing}")
+    variants = data["variants"]
+    if not isinstance(variants, list) or not variants:
+        raise ConfigError(f"{where}: 'variants' must be a non-empty list")
+    options = {k: data[k] for k in ("description", "paper_dataset", "primary_metric") if k in data}
+    return Study(
+        name=str(data["name"]),
+        title=str(data["title"]),
+        paper_table=str(data["paper_table"]),
+        paper_metrics=tuple(data["paper_metrics"]),
+        variants=tuple(_variant_from(v, path, i) for i, v in enumerate(variants)),
+        reference=str(data["reference"]),
+        **{k: str(v) for k, v in options.items()},
+    )
+
+
+def _paper_order(study: Study) -> tuple[int, str]:
+    number = re.search(r"\d+", study.paper_table)
+    return (int(number.group()) if number else 1_000_000, study.name)
+
+
+STUDY_RECIPES = "studies"
+"""The folder of the shipped study files (``configs/studies``)."""
+STUDY_RUNS_RECIPE = "study-runs.yaml"
+"""The run recipe every study run starts from (``configs/study-runs.yaml``)."""
 
 STUDY_BASE_CONFIG: dict[str, Any] = {
-    "data": DEMO_CONFIG["data"],
-    "train": {
-        **{k: v for k, v in DEMO_CONFIG["train"].items() if k != "val_samples"},
-        "time_budget_s": DEFAULT_BUDGET_S,
-        "val_samples": 0,
-        "progress": False,
-    },
-    "eval": {"batch_size": 32, "max_samples": 320, "plots": False, "bop_csv": False},
+    key: value
+    for key, value in resolve_auto_bf16(
+        read_config_file(shipped_recipes_dir() / STUDY_RUNS_RECIPE)
+    ).items()
+    if key in ("data", "train", "eval")  # each variant sets its own model and output folder
 }
-"""The base of every study run: the demo's dataset and training recipe (engine/demo.py), a
-per-run budget (:data:`DEFAULT_BUDGET_S`), a capped evaluation (320 samples, no plots, no BOP
-CSV) and no validation curves."""
+"""The base of every study run (``configs/study-runs.yaml``): the demo's dataset and training
+recipe, a per-run budget (:data:`DEFAULT_BUDGET_S`), a capped evaluation (320 samples, no plots,
+no BOP CSV) and no validation curves."""
+DEFAULT_BUDGET_S = float(STUDY_BASE_CONFIG["train"]["time_budget_s"])
+"""Training seconds per (variant, seed) by default (``configs/study-runs.yaml``): the six
+generalization variants x three seeds x (240 s + evaluation) fit in about 80 minutes on 2 CPU
+cores."""
 
-_YCB = ("adds_auc", "adds_below")  # the paper's YCB-Video columns: ADD-S AUC, ADD-S < 2 cm
 STUDIES: dict[str, Study] = {
     study.name: study
-    for study in (
-        Study(
-            name="generalization",
-            title="Generalization of PRN and MMF-GCN to other frameworks",
-            paper_table="Table 6 (YCB-Video)",
-            paper_metrics=_YCB,
-            reference="densefusion",
-            description="six variants: DenseFusion-style and PVN3D-style hosts "
-            "with and without PRN / MMF-GCN (paper: ADD-S AUC, ADD-S < 2 cm)",
-            paper_dataset="YCB-Video",
-            variants=(
-                Variant(
-                    "densefusion",
-                    "DenseFusion",
-                    {"type": "densefusion", **_DENSEFUSION},
-                    {"adds_auc": 93.1, "adds_below": 96.8},
-                ),
-                Variant(
-                    "densefusion+prn",
-                    "DenseFusion w/ PRN",
-                    {"type": "densefusion+prn", **_DENSEFUSION},
-                    {"adds_auc": 94.1, "adds_below": 97.2},
-                ),
-                Variant(
-                    "densefusion+mmfgcn",
-                    "DenseFusion w/ MMF-GCN",
-                    {"type": "densefusion+mmfgcn", **_DENSEFUSION_MMFGCN},
-                    {"adds_auc": 93.5, "adds_below": 97.2},
-                ),
-                Variant(
-                    "densefusion+both",
-                    "DenseFusion w/ PRN + MMF-GCN",
-                    {"type": "densefusion+both", **_DENSEFUSION_MMFGCN},
-                    {"adds_auc": 94.9, "adds_below": 98.1},
-                ),
-                Variant(
-                    "pvn3d",
-                    "PVN3D",
-                    {"type": "pvn3d", **_PVN3D},
-                    {"adds_auc": 95.5, "adds_below": 97.6},
-                    reference="pvn3d",
-                    settings=_PVN3D_SETTINGS,
-                ),
-                Variant(
-                    "pvn3d+mmfgcn",
-                    "PVN3D w/ MMF-GCN",
-                    {"type": "pvn3d+mmfgcn", **_PVN3D},
-                    {"adds_auc": 96.2, "adds_below": 98.4},
-                    reference="pvn3d",
-                    settings=_PVN3D_SETTINGS,
-                ),
-            ),
-        ),
-        Study(
-            name="ablation",
-            title="Ablation of PRN and MMF-GCN",
-            paper_table="Table 5 (Linemod)",
-            paper_metrics=("add_or_adds_accuracy",),
-            reference="dgcnn-baseline",
-            description="the DGCNN baseline, + PRN, + MMF-GCN, the full PR-GCN "
-            "(paper: ADD(-S) on Linemod)",
-            paper_dataset="Linemod",
-            variants=(
-                Variant(
-                    "dgcnn-baseline",
-                    "baseline (DGCNN)",
-                    {**_PRGCN, "type": "dgcnn-baseline", "use_prn": False},
-                    {"add_or_adds_accuracy": 94.8},
-                ),
-                Variant(
-                    "baseline+prn",
-                    "baseline + PRN",
-                    {**_PRGCN, "type": "dgcnn-baseline", "use_prn": True},
-                    {"add_or_adds_accuracy": 96.8},
-                ),
-                Variant(
-                    "baseline+mmfgcn",
-                    "baseline + MMF-GCN",
-                    {**_PRGCN, "use_prn": False},
-                    {"add_or_adds_accuracy": 96.9},
-                ),
-                Variant(
-                    "prgcn",
-                    "PR-GCN (PRN + MMF-GCN)",
-                    dict(_PRGCN),
-                    {"add_or_adds_accuracy": 98.9},
-                ),
-            ),
-        ),
-        Study(
-            name="prn-loss",
-            title="PRN's loss: single- and multi-resolution",
-            paper_table="Table 8 (YCB-Video)",
-            paper_metrics=_YCB,
-            reference="no-prn",
-            description="without PRN, PRN-SR (Chamfer at the finest resolution only), "
-            "PRN-MR (multi-resolution, the paper's) (paper: ADD-S AUC, ADD-S < 2 cm)",
-            paper_dataset="YCB-Video",
-            variants=(
-                Variant(
-                    "no-prn",
-                    "w/o PRN",
-                    {**_PRGCN, "use_prn": False},
-                    {"adds_auc": 94.0, "adds_below": 97.1},
-                ),
-                Variant(
-                    "prn-sr",
-                    "PRN-SR",
-                    {**_PRGCN, "single_resolution": True},
-                    {"adds_auc": 94.6, "adds_below": 96.6},
-                ),
-                Variant(
-                    "prn-mr",
-                    "PRN-MR",
-                    dict(_PRGCN),
-                    {"adds_auc": 95.8, "adds_below": 98.5},
-                ),
-            ),
-        ),
-        Study(
-            name="segmentation",
-            title="The segmentation used: ground-truth masks against PVN3D's segmentation",
-            paper_table="Table 7 (YCB-Video)",
-            paper_metrics=_YCB,
-            reference="prgcn-gt-masks",
-            description="on our data: PR-GCN and DenseFusion evaluated with ground-truth "
-            "masks and with masks from the PVN3D-style segmenter (paper: ADD-S AUC, "
-            "ADD-S < 2 cm)",
-            paper_dataset="YCB-Video",
-            variants=(
-                Variant(
-                    "prgcn-gt-masks",
-                    "PR-GCN, GT masks",
-                    dict(_PRGCN),
-                    {"adds_auc": 96.9, "adds_below": 99.9},
-                ),
-                Variant(
-                    "densefusion-gt-masks",
-                    "DenseFusion, GT masks",
-                    {"type": "densefusion", **_DENSEFUSION},
-                    {"adds_auc": 94.5, "adds_below": 98.1},
-                    reference="densefusion-gt-masks",
-                ),
-                Variant(
-                    "pvn3d-segmenter",
-                    "PVN3D (the segmenter)",
-                    {"type": "pvn3d", **_PVN3D},
-                    {"adds_auc": 95.5, "adds_below": 97.6},
-                    reference="pvn3d-segmenter",
-                    settings=_PVN3D_SETTINGS,
-                ),
-                Variant(
-                    "prgcn-pvn3d-masks",
-                    "PR-GCN, PVN3D segmentation",
-                    paper={"adds_auc": 95.8, "adds_below": 98.5},
-                    reuse="prgcn-gt-masks",
-                    eval={"masks": "segmenter:{run:pvn3d-segmenter}"},
-                    reference="prgcn-gt-masks",
-                ),
-                Variant(
-                    "densefusion-pvn3d-masks",
-                    "DenseFusion, PVN3D segmentation",
-                    paper={"adds_auc": 91.8, "adds_below": 92.8},
-                    reuse="densefusion-gt-masks",
-                    eval={"masks": "segmenter:{run:pvn3d-segmenter}"},
-                    reference="densefusion-gt-masks",
-                ),
-            ),
-        ),
+    for study in sorted(
+        (load_study(path) for path in (shipped_recipes_dir() / STUDY_RECIPES).glob("*.yaml")),
+        key=_paper_order,
     )
 }
-"""Every study of ``prgcn study``, by name."""
+"""Every study of ``prgcn study``, by name, in the order of the paper's tables (the files of
+``configs/studies``)."""
 
 
 def get_study(name: str) -> Study:
-    """The study called ``name``; ConfigError listing the known ones otherwise."""
+    """The study called ``name``, or the study file ``name`` (``.yaml``/``.yml``/``.json``);
+    ConfigError listing the known ones otherwise."""
     if isinstance(name, Study):
         return name
+    if str(name).lower().endswith((".yaml", ".yml", ".json")):
+        return load_study(name)
     if name not in STUDIES:
         import difflib
 

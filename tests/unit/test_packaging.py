@@ -131,9 +131,16 @@ def test_the_wheel_installs_in_a_clean_venv_and_runs_the_demo(tmp_path):
     for shipped in ("prgcn_modules/py.typed", "prgcn_modules/adapters/pvn3d_upstream.py",
                     "prgcn_modules/adapters/densefusion.py",
                     "prgcn_modules/integrations/densefusion_knn.py",
-                    "prgcn_modules/integrations/mmengine.py"):  # fmt: skip
+                    "prgcn_modules/integrations/mmengine.py",
+                    "prgcn_modules/configs/demo.yaml", "prgcn_modules/configs/demo-quick.yaml",
+                    "prgcn_modules/configs/lmo.yaml", "prgcn_modules/configs/study-runs.yaml",
+                    "prgcn_modules/configs/models/densefusion-cpu.yaml",
+                    *(f"prgcn_modules/configs/studies/{name}.yaml" for name in
+                      ("generalization", "ablation", "prn-loss", "segmentation"))):  # fmt: skip
         assert shipped in names
-    assert not [n for n in names if n.split("/")[0] in ("adapters", "integrations", "tests")]
+    assert not [
+        n for n in names if n.split("/")[0] in ("adapters", "integrations", "configs", "tests")
+    ]
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
     python = venv / "bin" / "python"
@@ -169,3 +176,9 @@ def test_the_wheel_installs_in_a_clean_venv_and_runs_the_demo(tmp_path):
     assert demo.returncode == 0, demo.stderr[-3000:]
     assert "not the paper's accuracy" in demo.stdout
     assert (run_dir / "out" / "report.md").is_file() and (run_dir / "out" / "model.pt").is_file()
+    studies = subprocess.run(
+        [venv / "bin" / "prgcn", "study", "ablation", "--list"],
+        cwd=run_dir, env=env, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip  # the study files come from the installed package, not the checkout
+    assert studies.returncode == 0, studies.stderr[-3000:]
+    assert "dgcnn-baseline" in studies.stdout and "94.8" in studies.stdout

@@ -633,8 +633,9 @@ def test_describe_lists_variants_and_paper_numbers():
     assert line.split()[-1] == "98.9"
     overview = describe_studies().splitlines()
     assert [line.split()[0] for line in overview] == list(STUDIES)
-    assert overview[0].split()[1:4] == ["Table", "6", "(YCB-Video):"]
-    assert overview[1].split()[1:4] == ["Table", "5", "(Linemod):"]
+    # in the order of the paper's tables
+    assert overview[0].split()[1:4] == ["Table", "5", "(Linemod):"]
+    assert overview[1].split()[1:4] == ["Table", "6", "(YCB-Video):"]
 
 
 def test_cli_help_names_every_study(capsys):
