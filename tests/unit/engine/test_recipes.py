@@ -246,3 +246,11 @@ def test_the_shipped_studies_are_json_serialisable_as_runs_expect():
     for study in STUDIES.values():
         for variant in study.variants:
             json.dumps(dict(variant.model))  # a run's config is written as YAML/JSON
+
+
+def test_the_study_file_in_the_docs_loads(tmp_path):
+    text = (REPO / "docs" / "studies.md").read_text(encoding="utf-8")
+    block = text.split("**Study files.**", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
+    study = load_study(_write(tmp_path / "k-sizes.yaml", block))
+    assert [v.name for v in study.variants] == ["k16", "k8"]
+    assert study.variant("k8").model == {**DEMO_CONFIG["model"], "type": "prgcn", "k": 8}
