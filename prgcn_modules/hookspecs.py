@@ -18,8 +18,8 @@ with :data:`hookimpl` and is found through its distribution's entry point::
 
 The hooks are called with keyword arguments (a hook may leave out arguments it does not use),
 once per plugin, when the registries are first looked up. The library's own names come through
-the same hooks, from the built-in plugin (:mod:`prgcn_modules.engine.build`). docs/plugins.md has
-the whole story.
+the same hooks, from the built-in plugin (:mod:`prgcn_modules.builtin`). docs/plugins.md has the
+whole story.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ __all__ = [
     "prgcn_register_models",
     "prgcn_register_adapters",
     "prgcn_register_datasets",
+    "prgcn_register_tasks",
 ]
 
 #: The pluggy project name, also the entry-point group and the marker name.
@@ -94,4 +95,19 @@ def prgcn_register_datasets(registry):
         registry: the ``datasets`` :class:`~prgcn_modules.registry.Registry`.
 
     An entry is a class or function that opens (or makes) a dataset from keyword arguments.
+    """
+
+
+@hookspec
+def prgcn_register_tasks(registry):
+    """Register tasks: what the engine does differently for one kind of model (docs/plugins.md,
+    "A new model kind").
+
+    Args:
+        registry: the ``tasks`` :class:`~prgcn_modules.registry.Registry`.
+
+    An entry is a subclass of :class:`prgcn_modules.engine.task.Task` (built with no argument)
+    registered under the batch kind it serves; a model (and its models-registry factory) names
+    it with a ``batch_kind`` attribute (``"object"`` when it has none). The built-in tasks are
+    ``object`` (one cropped object per sample) and ``scene`` (one whole frame per sample).
     """

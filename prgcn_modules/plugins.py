@@ -1,7 +1,7 @@
 """The library's registries and the plugins that fill them: ``prgcn_modules`` entry points,
 the built-in plugin, ``prgcn plugins``.
 
-Four registries, one per kind (:data:`KINDS`), each a :class:`PluginRegistry` (a
+Five registries, one per kind (:data:`KINDS`), each a :class:`PluginRegistry` (a
 :class:`~prgcn_modules.registry.Registry` that loads the plugins on its first lookup):
 
 - ``modules`` — ``nn.Module`` classes built from keyword arguments (``create_module("prn",
@@ -10,7 +10,10 @@ Four registries, one per kind (:data:`KINDS`), each a :class:`PluginRegistry` (a
   section (plus ``num_objects`` / ``num_points`` from the data) that return a model keeping
   the engine's contract (:func:`prgcn_modules.engine.models.check_trainable_model`);
 - ``adapters`` — host pipelines with PRN / MMF-GCN put in;
-- ``datasets`` — dataset readers and generators (``bop``, ``synthetic``).
+- ``datasets`` — dataset readers and generators (``bop``, ``synthetic``);
+- ``tasks`` — what differs between kinds of model (one cropped object per sample, one whole
+  frame per sample, ...): a :class:`~prgcn_modules.engine.task.Task` class per batch kind that
+  a model's ``batch_kind`` names (``object``, ``scene``).
 
 Example::
 
@@ -63,6 +66,7 @@ __all__ = [
     "MODELS",
     "ADAPTERS",
     "DATASETS",
+    "TASKS",
     "get_registry",
     "register_module",
     "create_module",
@@ -89,7 +93,7 @@ ENTRY_POINT_GROUP = PROJECT_NAME
 DISABLE_AUTOLOAD_ENV = "PRGCN_DISABLE_PLUGIN_AUTOLOAD"
 """Set to ``1`` to load no entry-point plugin (the built-ins still load)."""
 BUILTIN_NAME = "builtin"
-BUILTIN_VALUE = "prgcn_modules.engine.build:BUILTIN_PLUGIN"
+BUILTIN_VALUE = "prgcn_modules.builtin:BUILTIN_PLUGIN"
 """Where the built-in plugin object is (``module:attribute``, its entry point's value)."""
 
 
@@ -116,13 +120,13 @@ class PluginInfo:
 
 
 #: The registry kinds, in the order plugins fill them.
-KINDS = ("modules", "models", "adapters", "datasets")
-"""The four kinds of registry: modules, models (``model.type``), adapters, datasets."""
+KINDS = ("modules", "models", "adapters", "datasets", "tasks")
+"""The five kinds of registry: modules, models (``model.type``), adapters, datasets, tasks."""
 
 
 class PluginRegistry(Registry):
     """A :class:`~prgcn_modules.registry.Registry` that loads the plugins
-    (:func:`load_plugins`) before its first lookup; the four library registries are these."""
+    (:func:`load_plugins`) before its first lookup; the five library registries are these."""
 
     def load(self) -> None:
         """Load the plugins (once; :func:`load_plugins`)."""
@@ -144,7 +148,15 @@ ADAPTERS = PluginRegistry("adapters")
 """The adapters registry: host wrappers (``attach`` functions)."""
 DATASETS = PluginRegistry("datasets")
 """The datasets registry: readers and generators."""
-_REGISTRIES = {"modules": MODULES, "models": MODELS, "adapters": ADAPTERS, "datasets": DATASETS}
+TASKS = PluginRegistry("tasks")
+"""The tasks registry: one :class:`~prgcn_modules.engine.task.Task` class per batch kind."""
+_REGISTRIES = {
+    "modules": MODULES,
+    "models": MODELS,
+    "adapters": ADAPTERS,
+    "datasets": DATASETS,
+    "tasks": TASKS,
+}
 
 
 def get_registry(kind: str) -> Registry:

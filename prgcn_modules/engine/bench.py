@@ -51,8 +51,8 @@ def benchmark_training(
         ``{"samples_per_second", "seconds_per_step", "parts": {part: mean seconds per step},
         "batch_size", "steps", "threads", "device", "num_workers"}``.
     """
-    from .datasets import ensure_dataset, open_bop, open_sample_dataset, sample_collate
-    from .models import build_model, registered_batch_kind
+    from .datasets import ensure_dataset, open_bop
+    from .models import build_model, registered_task
     from .seeding import seed_everything
     from .train import Trainer
 
@@ -60,8 +60,8 @@ def benchmark_training(
         torch.set_num_threads(threads)
     root = ensure_dataset(config.data, progress=False)
     bop = open_bop(root, config.data.train_split, config.data)
-    kind = registered_batch_kind(config)  # object crops, or whole frames for a scene model
-    dataset = open_sample_dataset(bop, config.data, train=True, seed=config.train.seed, kind=kind)
+    task = registered_task(config)  # object crops, or whole frames for a scene model
+    dataset = task.dataset(bop, config.data, train=True, seed=config.train.seed)
     seed_everything(config.train.seed)
     model = build_model(config, num_objects=len(bop.obj_ids))
     from dataclasses import replace
@@ -80,7 +80,7 @@ def benchmark_training(
     scratch = tempfile.mkdtemp(prefix="prgcn-bench-")
     try:
         trainer = Trainer(
-            bench_config, model, dataset, collate_fn=sample_collate(kind), output_dir=scratch
+            bench_config, model, dataset, collate_fn=task.collate_fn(), output_dir=scratch
         )
         return _measure(trainer, config, batch_size, steps, warmup, print_fn)
     finally:

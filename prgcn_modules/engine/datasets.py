@@ -3,12 +3,13 @@
 - :func:`ensure_dataset` — ``data.root`` when given, else the synthetic dataset of
   ``data.synth`` in the user's cache folder, generated on first use (rank 0 generates, the other
   ranks wait);
-- :func:`open_sample_dataset` — a BOP split as an :class:`ObjectSampleDataset` (or scene
-  samples, for a ``"scene"`` batch kind);
+- :func:`open_sample_dataset` — a BOP split as the samples of a batch kind (its task's:
+  :class:`ObjectSampleDataset` for object models, whole frames for frame models);
 - :func:`object_metadata` — the object list saved in checkpoints (ids in class order, names,
   diameters, symmetric flags, boxes, surface points to draw), so ``eval`` and ``infer`` need
   nothing but the checkpoint and the images;
-- :data:`BATCH_KINDS`, :func:`batch_kind`, :func:`sample_collate` — the samples a model eats.
+- :data:`BATCH_KINDS`, :func:`batch_kind`, :func:`sample_collate` — the samples a model eats
+  (the batch kinds are the tasks registry's names: :mod:`prgcn_modules.engine.task`).
 """
 
 from __future__ import annotations
@@ -22,12 +23,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..errors import PluginError
 from .config import (
     DataConfig,
     SynthConfig,
 )
 from .distributed import DistContext, barrier
+from .task import DEFAULT_TASK, check_task_name, get_task, task_names
 
 __all__ = [
     "default_cache_dir",
@@ -36,7 +37,7 @@ __all__ = [
     "open_bop",
     "open_sample_dataset",
     "object_metadata",
-    "BATCH_KINDS",
+    "BATCH_KINDS",  # noqa: F822 - looked up when asked for (__getattr__)
     "check_batch_kind",
     "batch_kind",
     "sample_collate",
@@ -107,30 +108,18 @@ def open_bop(root: str | os.PathLike[str], split: str, data: DataConfig):
     return BopDataset(root, split, preset=data.preset, scene_ids=data.scene_ids)
 
 
-def open_sample_dataset(bop, data: DataConfig, *, train: bool, seed: int, kind: str = "object"):
-    """The samples a model of batch ``kind`` eats (:data:`BATCH_KINDS`) from a BOP split.
+def open_sample_dataset(
+    bop, data: DataConfig, *, train: bool, seed: int, kind: str = DEFAULT_TASK
+):
+    """The samples a model of batch ``kind`` eats (:data:`BATCH_KINDS`) from a BOP split: its
+    task's (:meth:`~prgcn_modules.engine.task.Task.dataset`).
 
     ``"object"``: object samples (:class:`~prgcn_modules.data.samples.ObjectSampleDataset`),
-    augmented for training, plain for evaluation. ``"scene"``: one scene sample per frame
-    (:class:`~prgcn_modules.data.scene.SceneSampleDataset`, ``data.n_scene`` points, FPS
+    augmented for training, plain for evaluation. The frame models' kind: one scene sample per
+    frame (:class:`~prgcn_modules.data.scene.SceneSampleDataset`, ``data.n_scene`` points, FPS
     keypoints cached beside ``models_info.json``; no augmentation).
     """
-    from ..data.samples import ObjectSampleDataset
-
-    if check_batch_kind(kind) == "scene":
-        from ..data.scene import SceneSampleDataset
-
-        return SceneSampleDataset(bop, n_scene=data.n_scene, seed=seed)
-
-    return ObjectSampleDataset(
-        bop,
-        num_points=data.num_points,
-        num_model_points=data.num_model_points,
-        num_gt_points=data.num_gt_points,
-        augment=train and data.augment,
-        seed=seed,
-        **data.sample_options,
-    )
+    return get_task(kind).dataset(bop, data, train=train, seed=seed)
 
 
 def object_metadata(bop, *, num_points: int = 500, seed: int = 0) -> dict[str, Any]:
@@ -160,32 +149,32 @@ def object_metadata(bop, *, num_points: int = 500, seed: int = 0) -> dict[str, A
     }
 
 
-#: What a model eats: ``"object"`` (one cropped object per sample, the default) or ``"scene"``
-#: (one whole frame per sample: PVN3D-style hosts). A model (and its registry factory) says
-#: which with a ``batch_kind`` attribute.
-BATCH_KINDS = ("object", "scene")
+def __getattr__(name: str) -> Any:
+    if name == "BATCH_KINDS":  # the registered tasks, looked up when asked for
+        return task_names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+#: What a model eats: the names of the registered tasks (:mod:`prgcn_modules.engine.task`),
+#: read when asked for: ``"object"`` (one cropped object per sample, the default), the frame
+#: models' kind (one whole frame per sample: PVN3D-style hosts), and any a plugin adds. A model
+#: (and its registry factory) says which with a ``batch_kind`` attribute.
+BATCH_KINDS: tuple[str, ...]
 
 
 def check_batch_kind(kind: Any, name: str = "batch_kind") -> str:
     """``kind`` if it is one of :data:`BATCH_KINDS`, else a PluginError naming ``name``."""
-    if kind not in BATCH_KINDS:
-        raise PluginError(f"{name} must be one of {list(BATCH_KINDS)}; got {kind!r}")
-    return kind
+    return check_task_name(kind, name)
 
 
 def batch_kind(model: Any) -> str:
     """``model.batch_kind`` (default ``"object"``): the samples the engine feeds the model."""
-    return check_batch_kind(
-        getattr(model, "batch_kind", "object"), f"{type(model).__name__}.batch_kind"
+    return check_task_name(
+        getattr(model, "batch_kind", DEFAULT_TASK), f"{type(model).__name__}.batch_kind"
     )
 
 
 def sample_collate(kind: str):
-    """The collate function of a batch kind: ``collate`` (object) or ``collate_scenes``."""
-    if check_batch_kind(kind) == "scene":
-        from ..data.scene import collate_scenes
-
-        return collate_scenes
-    from ..data.samples import collate
-
-    return collate
+    """The collate function of a batch kind (its task's): ``collate`` for object models,
+    ``collate_scenes`` for frame models."""
+    return get_task(kind).collate_fn()

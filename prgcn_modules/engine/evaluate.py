@@ -36,26 +36,23 @@ BOP toolkit's direction) against the batch's GT pose and model points, and keeps
 
 from __future__ import annotations
 
-import math
 import os
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from ..errors import DatasetError, InputError
+from ..errors import DatasetError
 from ..io import write_folder
 from ..report import (
     annotate_skips,
-    build_report,
     check_bad_fraction,
 )
 from .baseline import baseline_predictor
-from .bop19 import eval_model_points, score_bop19
+from .bop19 import score_bop19
 from .bop_results import BOP_CSV_HEADER, PoseEstimate, read_bop_results, write_bop_results
-from .config import EvalConfig, detections_path, segmenter_path
 from .eval_report import (
     PUBLISHED_MEAN_AUC,
     compare_estimator,
@@ -67,14 +64,11 @@ from .eval_report import (
 )
 from .scene_scoring import evaluate_scene_model, instance_ious
 from .scoring import (
-    EachInstanceOnce,
     EvaluationResult,
     evaluate_model,
     evaluate_predictions,
     model_predictor,
     pose_errors,
-    report_settings,
-    sample_records,
 )
 from .segmented import (
     DetectedObjectSamples,
@@ -82,7 +76,6 @@ from .segmented import (
     SegmenterMiss,
     keep_targets,
     load_segmenter,
-    remap_obj_index,
 )
 
 __all__ = [
@@ -113,51 +106,6 @@ __all__ = [
 
 
 
-def _take_misses(batches: Iterable[Any], samples: SegmentedObjectSamples, misses: list) -> Any:
-    """The batches without their :class:`SegmenterMiss` items, which go into ``misses`` as
-    ``(frame, instance)``."""
-    for item in batches:
-        kept = []
-        for bad in item.skipped:
-            if bad.reason.startswith(f"{SegmenterMiss.__name__}:"):
-                misses.append(samples.instance(bad.index))
-            else:
-                kept.append(bad)
-        yield type(item)(item.batch, kept)
-
-
-def _add_misses(
-    result: EvaluationResult, misses: Sequence, objects, config: EvalConfig, *, baseline: bool
-) -> None:
-    """Count every missed instance as a failure (infinite ADD and ADD-S, no estimate), for
-    the model and for the baseline (which has no mask either); rebuild the reports."""
-    if not misses:
-        return
-    index = {int(o): c for c, o in enumerate(objects["obj_ids"])}
-    names = dict(zip(objects["obj_ids"], objects["names"], strict=True))
-    failures = []
-    for frame, instance in misses:
-        c = index[int(instance.obj_id)]
-        failures.append((int(instance.obj_id), float(objects["diameters"][c]),
-                         bool(objects["symmetric"][c])))  # fmt: skip
-        result.estimates.append(
-            PoseEstimate(int(frame.scene_id), int(frame.im_id), int(instance.obj_id), 0.0,
-                         np.full((3, 3), np.nan), np.full(3, np.nan))  # fmt: skip
-        )
-        result.truths.append((np.asarray(instance.R), np.asarray(instance.t)))
-    inf = [math.inf] * len(failures)
-    result.records += sample_records(failures, inf, inf, names)
-    result.missed += len(failures)
-    settings = report_settings(config)
-    result.report = build_report(result.records, **settings)
-    if baseline:
-        result.baseline_records += sample_records(failures, inf, inf, names)
-        result.baseline = build_report(result.baseline_records, **settings)
-    if result.estimator is not None:
-        result.estimator_records += sample_records(failures, inf, inf, names)
-        result.estimator = build_report(result.estimator_records, **settings)
-
-
 def _bop_dataset_name(bop, config) -> str:
     name = config.data.preset or Path(bop.root).name
     return "".join(ch for ch in name if ch.isalnum()) or "dataset"
@@ -186,9 +134,8 @@ def run_evaluation(
         split: the split (default ``config.data.eval_split``).
         missing_ok: a missing split prints a note and returns None instead of raising.
     """
-    from ..errors import ConfigError
-    from .data import ResumableSampler, SafeDataset, make_loader
-    from .datasets import batch_kind, ensure_dataset, open_bop, open_sample_dataset, sample_collate
+    from .datasets import ensure_dataset, open_bop
+    from .task import model_task
 
     split = split or config.data.eval_split
     root = Path(dataset_root) if dataset_root is not None else ensure_dataset(config.data)
@@ -198,107 +145,25 @@ def run_evaluation(
             return None
         raise DatasetError(f"split folder {root / split} does not exist")
     bop = open_bop(root, split, config.data)
-    kind = batch_kind(model)
-    dataset = open_sample_dataset(
-        bop, config.data, train=False, seed=config.train.seed, kind=kind
-    )
+    task = model_task(model)
+    dataset = task.dataset(bop, config.data, train=False, seed=config.train.seed)
     index_stats = getattr(dataset, "index_stats", None)
-    segmenter = segmenter_path(config.eval.masks)
-    detected = detections_path(config.eval.masks)
-    if (segmenter is not None or detected is not None) and kind == "scene":
-        raise ConfigError(
-            f"eval.masks={config.eval.masks!r} applies to object models (it replaces the "
-            "masks their crops come from); a scene model segments the frame itself: use "
-            "eval.masks=gt"
-        )
-    targets = bop.targets
-    untargeted = 0
-    unserved: list[tuple[Any, Any]] = []
-    scene_targets = None
-    if targets is not None and kind == "scene":
-        scene_targets = {}
-        for t in targets:
-            key = (int(t.scene_id), int(t.im_id), int(t.obj_id))
-            scene_targets[key] = scene_targets.get(key, 0) + int(t.inst_count)
-        print_fn(f"test_targets_bop19.json: only its {len(targets)} targets are scored")
-    elif targets is not None:
-        before = len(dataset)
-        unserved = keep_targets(dataset, targets)
-        untargeted = before - len(dataset)
-        print_fn(
-            f"test_targets_bop19.json: {len(dataset)} target instances evaluated"
-            + (f", {untargeted} other instances left out" if untargeted else "")
-            + (
-                f", {len(unserved)} targets without a usable sample (failures in the BOP19 "
-                "scores)"
-                if unserved
-                else ""
-            )
-        )
-    if segmenter is not None:
-        segment, segmenter_ids = load_segmenter(segmenter, device=device)
-        dataset = SegmentedObjectSamples(dataset, segment, segmenter_ids)
-    detector_time: dict[tuple[int, int], float] = {}
-    if detected is not None:
-        from ..data.detections import detections_by_image, read_detections
-
-        grouped = detections_by_image(read_detections(detected))
-        detector_time = {key: max(d.time for d in items) for key, items in grouped.items()}
-        dataset = DetectedObjectSamples(dataset, grouped)
-    safe = SafeDataset(EachInstanceOnce.wrap(dataset), seed=config.train.seed)
-    sampler = ResumableSampler(len(safe), seed=config.train.seed, shuffle=False)
-    loader = make_loader(
-        safe,
-        sampler,
-        batch_size=config.eval.batch_size,
-        collate_fn=sample_collate(kind),
-        num_workers=config.data.num_workers,
-        drop_last=False,
-    )
     names = dict(zip(objects["obj_ids"], objects["names"], strict=True))
-    eval_points = None
-    if config.eval.add_points == "models_eval":
-        if kind == "scene":
-            raise ConfigError(
-                "eval.add_points=models_eval applies to object models; a scene model is "
-                "scored on its checkpoint's model points"
-            )
-        eval_points, points_source = eval_model_points(bop, objects["obj_ids"])
-        print_fn(f"ADD and ADD-S on the vertices of {points_source}/")
     mean_rotations = objects.get("mean_rotations")
     baseline = None if mean_rotations is None else baseline_predictor(mean_rotations)
-    if kind == "scene":
-        result = evaluate_scene_model(
-            model,
-            loader,
-            objects=objects,
-            device=device,
-            bf16=config.train.bf16,
-            config=config.eval,
-            object_names=names,
-            baseline=baseline,
-            targets=scene_targets,
-        )
-    else:
-        misses: list = []
-        predicted_masks = segmenter is not None or detected is not None
-        batches = _take_misses(loader, dataset, misses) if predicted_masks else loader
-        try:
-            result = evaluate_model(
-                model,
-                remap_obj_index(batches, objects["obj_ids"]),
-                device=device,
-                bf16=config.train.bf16,
-                config=config.eval,
-                object_names=names,
-                baseline=baseline,
-                eval_points=eval_points,
-            )
-        except InputError:
-            if not misses:  # no sample at all, not one whose predicted mask failed
-                raise
-            result = EvaluationResult(report=None, records=[], estimates=[])  # type: ignore[arg-type]
-        _add_misses(result, misses, objects, config.eval, baseline=baseline is not None)
+    evaluation = task.evaluate(
+        model,
+        bop,
+        dataset,
+        objects=objects,
+        config=config,
+        baseline=baseline,
+        device=device,
+        print_fn=print_fn,
+    )
+    result, unserved = evaluation.result, evaluation.unserved
+    detector_time, masks_label = evaluation.detector_time, evaluation.masks
+    ground_truth = evaluation.ground_truth
     if index_stats is not None:
         for reason, count in index_stats.skipped.items():
             result.skip_reasons[reason] = result.skip_reasons.get(reason, 0) + int(count)
@@ -308,15 +173,6 @@ def run_evaluation(
             e._replace(time_s=e.time_s + max(0.0, detector_time.get((e.scene_id, e.im_id), 0.0)))
             for e in result.estimates
         ]
-    if kind == "scene":
-        masks_label = "the scene model's own segmentation"
-    elif segmenter is not None:
-        masks_label = f"a segmenter's ({segmenter})"
-    elif detected is not None:
-        masks_label = f"detections ({detected})"
-    else:
-        masks_label = "ground truth (mask_visib): not a BOP challenge result"
-    ground_truth = kind != "scene" and segmenter is None and detected is None
     if config.eval.bop19 and len(result.truths) == len(result.estimates) and result.estimates:
         # a target without a sample has no estimate: a failure, as the toolkit counts it
         nan = np.full(3, np.nan)
@@ -366,14 +222,8 @@ def run_evaluation(
         f"{result.skipped} skipped {result.skip_reasons or ''}".rstrip()
     )
     print_fn(f"object masks: {masks_label}")
-    if kind == "scene" or segmenter is not None or detected is not None:
-        source = (
-            "scene model"
-            if kind == "scene"
-            else f"segmenter masks ({segmenter})"
-            if segmenter is not None
-            else f"detections ({detected})"
-        )
+    if evaluation.finder is not None:
+        source = evaluation.finder
         print_fn(
             f"{source}: {result.missed} of {len(result.records)} objects not found "
             "(counted as failures)"

@@ -49,7 +49,7 @@ import torch
 from ..data.images import read_depth, read_mask, read_rgb
 from ..errors import DatasetError, InputError, ShapeError
 from ..io import atomic_write_text, check_writable_folder
-from .instances import InstanceMask, PoseResult, object_index
+from .instances import InstanceMask, PoseResult
 from .overlay import box_corners, draw_overlay
 
 __all__ = [
@@ -193,195 +193,39 @@ def estimate_poses(
 ) -> tuple[list[PoseResult], list[dict[str, Any]]]:
     """Estimate the pose of every instance; return (results, skipped instances with reasons).
 
-    A scene model (``batch_kind = "scene"``, e.g. ``pvn3d``) ignores the masks: it runs once on
-    the frame's scene cloud (``n_scene`` points, the run's ``data.n_scene``) and votes a pose
-    for each instance's object — for every object of the checkpoint when ``instances`` is
-    None; an object it does not find is skipped (``not_found``).
+    What the model's task does (:meth:`~prgcn_modules.engine.task.Task.estimate`). An object
+    model gets one object sample per instance mask, made exactly as training makes them, in
+    one batch. A model that finds the objects itself (a frame model, e.g. ``pvn3d``) ignores
+    the masks: it runs once on the frame's scene cloud (``n_scene`` points, the run's
+    ``data.n_scene``) and votes a pose for each instance's object — for every object of the
+    checkpoint when ``instances`` is None; an object it does not find is skipped
+    (``not_found``).
 
     Args:
         model: a trained PRGCN (eval mode is set here).
         objects: the checkpoint's object list (:func:`prgcn_modules.engine.build.object_metadata`).
         rgb: (H, W, 3) uint8 RGB. depth: (H, W) float metres. K: (3, 3) pixels.
-        instances: the masks and object ids; None (a scene model only): look for every object.
+        instances: the masks and object ids; None (a model that finds objects only): look for
+            every object.
         num_points: N of the model.
         seed: the point selection's generator seed (a pure function of it).
-        n_scene: points of a scene model's cloud.
+        n_scene: points of a frame model's cloud.
     """
-    from ..data.samples import SampleStats, collate, make_object_sample
-    from ..metrics import add, add_s
-    from .datasets import batch_kind
-    from .evaluate import model_predictor
+    from .task import model_task
 
-    if batch_kind(model) == "scene":
-        return _estimate_scene_poses(
-            model, objects, rgb, depth, K, instances, n_scene=n_scene, device=device, seed=seed
-        )
-    if instances is None:
-        raise InputError(
-            f"instances is None, but a {type(model).__name__} is an object model: it needs "
-            "one mask per instance (--mask FILE=OBJ) or a segmenter that predicts them "
-            "(--segmenter SEG, run_inference(segmenter=...))"
-        )
-    points_by_object = objects["points"]
-    samples, kept, skipped = [], [], []
-    for number, instance in enumerate(instances):
-        index = object_index(objects, instance.obj_id)
-        obj_points = points_by_object[index].numpy()
-        stats = SampleStats()
-        rotation = np.eye(3) if instance.rotation is None else instance.rotation
-        translation = np.zeros(3) if instance.translation is None else instance.translation
-        sample = make_object_sample(
-            rgb,
-            depth,
-            instance.mask,
-            K,
-            rotation,
-            translation,
-            model_points=obj_points,
-            surface_points=obj_points,
-            rng=np.random.default_rng([seed, number]),
-            num_points=num_points,
-            obj_index=index,
-            obj_id=int(objects["obj_ids"][index]),
-            symmetric=bool(objects["symmetric"][index]),
-            diameter=float(objects["diameters"][index]),
-            stats=stats,
-        )
-        if sample is None:
-            reason = ", ".join(stats.skipped) or "unusable"
-            skipped.append(
-                {
-                    "obj_id": int(objects["obj_ids"][index]),
-                    "mask": instance.source,
-                    "reason": reason,
-                }
-            )
-            continue
-        samples.append(sample)
-        kept.append((index, instance))
-    if not samples:
-        return [], skipped
-    batch = collate(samples)
-    model.eval()
-    rotation, translation, score, *_ = model_predictor(model, device=device, bf16=bf16)(batch)
-    rotation, translation = rotation.double().cpu(), translation.double().cpu()
-    results = []
-    for row, (index, instance) in enumerate(kept):
-        errors: dict[str, float | None] = {"add": None, "add_s": None}
-        if instance.rotation is not None and instance.translation is not None:
-            model_points = points_by_object[index].double()
-            args = (
-                rotation[row : row + 1],
-                translation[row : row + 1],
-                torch.as_tensor(instance.rotation, dtype=torch.float64)[None],
-                torch.as_tensor(instance.translation, dtype=torch.float64)[None],
-                model_points,
-            )
-            errors = {"add": float(add(*args)[0]), "add_s": float(add_s(*args)[0])}
-        results.append(
-            PoseResult(
-                obj_id=int(objects["obj_ids"][index]),
-                name=str(objects["names"][index]),
-                rotation=rotation[row].numpy(),
-                translation=translation[row].numpy(),
-                score=float(score[row]),
-                source=instance.source,
-                **errors,
-                gt_rotation=instance.rotation,
-                gt_translation=instance.translation,
-            )
-        )
-    return results, skipped
-
-
-def _errors(instance: InstanceMask, rotation, translation, model_points) -> dict[str, Any]:
-    """ADD and ADD-S of one estimate against the instance's ground truth (None without)."""
-    from ..metrics import add, add_s
-
-    if instance.rotation is None or instance.translation is None:
-        return {"add": None, "add_s": None}
-    args = (
-        torch.as_tensor(rotation, dtype=torch.float64)[None],
-        torch.as_tensor(translation, dtype=torch.float64)[None],
-        torch.as_tensor(instance.rotation, dtype=torch.float64)[None],
-        torch.as_tensor(instance.translation, dtype=torch.float64)[None],
-        model_points.double(),
+    return model_task(model).estimate(
+        model,
+        objects,
+        rgb,
+        depth,
+        K,
+        instances,
+        num_points=num_points,
+        device=device,
+        bf16=bf16,
+        seed=seed,
+        n_scene=n_scene,
     )
-    return {"add": float(add(*args)[0]), "add_s": float(add_s(*args)[0])}
-
-
-def _estimate_scene_poses(
-    model: torch.nn.Module,
-    objects: Mapping[str, Any],
-    rgb: np.ndarray,
-    depth: np.ndarray,
-    K: np.ndarray,
-    instances: Sequence[InstanceMask] | None,
-    *,
-    n_scene: int,
-    device: torch.device | str = "cpu",
-    seed: int = 0,
-) -> tuple[list[PoseResult], list[dict[str, Any]]]:
-    """:func:`estimate_poses` for a scene model: one pass over the frame, a vote per object
-    (every object of the checkpoint when ``instances`` is None)."""
-    from ..data.scene import scene_points
-
-    if "keypoints" not in objects or "centres" not in objects:
-        raise InputError(
-            "this scene model's checkpoint has no objects['keypoints'] / ['centres'] (the "
-            "voting targets, saved by `prgcn train` of this version): retrain or re-export it"
-        )
-    if instances is None:
-        instances = [
-            InstanceMask(np.zeros((0, 0), dtype=bool), int(obj_id), "scene model")
-            for obj_id in objects["obj_ids"]
-        ]
-    indices = [object_index(objects, instance.obj_id) for instance in instances]
-    found = scene_points(rgb, depth, K, rng=np.random.default_rng(seed), n_scene=n_scene)
-    reason = "too_few_points"
-    results: list[PoseResult] = []
-    if found is not None:
-        choose, points, colours, _ = found
-        device = torch.device(device)
-        image = torch.from_numpy(np.asarray(rgb, dtype=np.float32) / 255).permute(2, 0, 1)
-        rows = torch.tensor(indices, dtype=torch.int64)
-        batch = {
-            "rgb": image[None],
-            "points": torch.from_numpy(points)[None],
-            "choose": torch.from_numpy(choose)[None],
-            "colours": torch.from_numpy(colours)[None],
-            "obj_index": rows[None],
-            "keypoints": torch.as_tensor(objects["keypoints"], dtype=torch.float32)[rows][None],
-            "centres": torch.as_tensor(objects["centres"], dtype=torch.float32)[rows][None],
-            "num_instances": torch.tensor([len(indices)]),
-        }
-        batch = {key: value.to(device) for key, value in batch.items()}
-        model.eval()
-        with torch.inference_mode():
-            poses = model.estimate_poses(model.forward_batch(batch), batch)
-        reason = "not_found"
-    skipped = []
-    for row, (index, instance) in enumerate(zip(indices, instances, strict=True)):
-        if found is None or not bool(poses.found[0, row]):
-            obj_id = int(objects["obj_ids"][index])
-            skipped.append({"obj_id": obj_id, "mask": instance.source, "reason": reason})
-            continue
-        rotation = poses.rotation[0, row].double().cpu().numpy()
-        translation = poses.translation[0, row].double().cpu().numpy()
-        results.append(
-            PoseResult(
-                obj_id=int(objects["obj_ids"][index]),
-                name=str(objects["names"][index]),
-                rotation=rotation,
-                translation=translation,
-                score=float(poses.score[0, row]),
-                source=instance.source,
-                **_errors(instance, rotation, translation, objects["points"][index]),
-                gt_rotation=instance.rotation,
-                gt_translation=instance.translation,
-            )
-        )
-    return results, skipped
 
 
 def segmenter_instances(
@@ -489,9 +333,9 @@ def run_inference(
             model with a segmenter; a segmenter whose objects differ from the model's.
         ShapeError: rgb, depth and the masks differ in size.
     """
-    from .datasets import batch_kind
     from .models import load_trained_model
     from .pictures import write_png
+    from .task import model_task
 
     check_writable_folder(output_dir, what="output folder")
     if instances is not None and segmenter is not None:
@@ -510,18 +354,18 @@ def run_inference(
             )
     model, state, config = load_trained_model(checkpoint, device=device)
     objects = state["objects"]
-    kind = batch_kind(model)
+    task = model_task(model)
     model_type = config.model.get("type", "prgcn")
     not_found: list[dict[str, Any]] = []
-    if kind == "scene" and segmenter is not None:
+    if task.finds_objects and segmenter is not None:
         raise InputError(
-            f"--segmenter applies to object models; {checkpoint} holds a scene model "
+            f"--segmenter applies to object models; {checkpoint} holds a {task.label} "
             f"({model_type!r}), which segments the frame itself: leave --segmenter out"
         )
-    if kind != "scene" and instances is None:
+    if not task.finds_objects and instances is None:
         if segmenter is None:
             raise InputError(
-                f"{checkpoint} holds an object model ({model_type!r}), which needs the "
+                f"{checkpoint} holds an {task.label} ({model_type!r}), which needs the "
                 "objects' masks: give one per instance with --mask FILE=OBJ, or a segmenter "
                 "that predicts them with --segmenter SEG (a trained pvn3d run folder or its "
                 "model.pt, as eval.masks=segmenter:PATH)"

@@ -1,6 +1,6 @@
 """The instances ``prgcn infer`` estimates and what it returns: :class:`InstanceMask`,
-:class:`PoseResult`, and an object's class index in a checkpoint's object list
-(:mod:`prgcn_modules.engine.infer`).
+:class:`PoseResult`, an object's class index in a checkpoint's object list, and an estimate's
+errors against an instance's ground truth (:mod:`prgcn_modules.engine.infer`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["InstanceMask", "PoseResult", "object_index"]
+__all__ = ["InstanceMask", "PoseResult", "object_index", "instance_errors"]
 
 
 @dataclass(frozen=True)
@@ -76,3 +76,23 @@ def object_index(objects: Mapping[str, Any], obj: int | str) -> int:
     raise InputError(
         f"unknown object id {obj}; the model knows {dict(zip(ids, names, strict=True))}"
     )
+
+
+def instance_errors(instance: InstanceMask, rotation, translation, model_points) -> dict[str, Any]:
+    """``{"add", "add_s"}`` (metres) of one estimate (``rotation`` (3, 3), ``translation``
+    (3,)) against ``instance``'s ground-truth pose on ``model_points`` (P, 3); both None when
+    the instance carries no ground truth."""
+    import torch
+
+    from ..metrics import add, add_s
+
+    if instance.rotation is None or instance.translation is None:
+        return {"add": None, "add_s": None}
+    args = (
+        torch.as_tensor(rotation, dtype=torch.float64)[None],
+        torch.as_tensor(translation, dtype=torch.float64)[None],
+        torch.as_tensor(instance.rotation, dtype=torch.float64)[None],
+        torch.as_tensor(instance.translation, dtype=torch.float64)[None],
+        torch.as_tensor(model_points).double(),
+    )
+    return {"add": float(add(*args)[0]), "add_s": float(add_s(*args)[0])}

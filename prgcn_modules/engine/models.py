@@ -7,9 +7,11 @@
   :class:`prgcn_modules.nn.prgcn.PRGCNConfig` fields, validated with the same messages as the
   rest of the config) and checked against the engine's model contract
   (:func:`check_trainable_model`);
-- :func:`forward_batch` — a collated batch through a model.
+- :func:`forward_batch` — a collated batch through a model (as its task calls it);
+- :func:`registered_batch_kind` / :func:`registered_task` — the task of ``model.type``, known
+  before the model is built.
 
-The factories the built-in names point to are in :mod:`prgcn_modules.engine.build`.
+The factories the built-in names point to are in :mod:`prgcn_modules.builtin`.
 """
 
 from __future__ import annotations
@@ -31,12 +33,13 @@ from .config import (
     config_from_dict,
     validate_section,
 )
-from .datasets import BATCH_KINDS, check_batch_kind
+from .task import DEFAULT_TASK, Task, check_task_name, get_task, model_task, task_names
 
 __all__ = [
     "model_config",
     "model_type",
     "registered_batch_kind",
+    "registered_task",
     "check_trainable_model",
     "INPUT_KEYS",
     "forward_batch",
@@ -88,46 +91,37 @@ def model_config(model: Mapping[str, Any], *, num_objects: int, num_points: int)
 
 def registered_batch_kind(config: RunConfig) -> str:
     """The batch kind of ``config.model.type``'s registry factory (its ``batch_kind``
-    attribute, default ``"object"``), known before the model is built."""
+    attribute, default ``"object"``: a registered task's name), known before the model is
+    built."""
     from ..plugins import get_registry
 
     entry = get_registry("models").entry(model_type(config.model))
-    return check_batch_kind(getattr(entry.obj, "batch_kind", "object"), f"{entry.name}.batch_kind")
+    kind = getattr(entry.obj, "batch_kind", DEFAULT_TASK)
+    return check_task_name(kind, f"{entry.name}.batch_kind")
 
 
-def _scene_contract_problems(model: Any) -> list[str]:
-    problems = []
-    for method, call in (
-        ("forward_batch", "forward_batch(batch)"),
-        ("loss", "loss(output, batch)"),
-        ("estimate_poses", "estimate_poses(output, batch)"),
-    ):
-        if not callable(getattr(model, method, None)):
-            problems.append(f"it is a scene model but has no method {call}")
-    for attribute in ("prn", "discriminator"):
-        if getattr(model, attribute, None) is not None:
-            problems.append(
-                f"it is a scene model but its {attribute} is not None (the PRN phases train "
-                "on object points; a scene model has none)"
-            )
-    return problems
+def registered_task(config: RunConfig) -> Task:
+    """The task (:class:`~prgcn_modules.engine.task.Task`) of ``config.model.type``."""
+    return get_task(registered_batch_kind(config))
 
 
 def check_trainable_model(model: Any, *, name: str = "model", where: str = "") -> None:
     """Raise PluginError unless ``model`` keeps the engine's model contract (statically).
 
-    The contract (:class:`prgcn_modules.engine.train.TrainableModel`, docs/plugins.md): an
-    ``nn.Module`` whose ``forward`` takes ``(rgb_crop, choose, points, obj_index,
-    crop_sizes=...)`` (:func:`forward_batch`) and returns an output with ``rotation``
-    ``(B, 3, 3)``, ``translation`` ``(B, 3)``, ``confidence`` ``(B, N)`` and ``refined`` (a
-    PRNOutput or None); a ``loss(output, batch)`` returning a NamedTuple with ``total`` and
-    ``pose``; ``prn`` (a module or None) — when a module, also ``prn_loss(prn_output,
-    batch)``; ``discriminator`` (a module or None) — when a module, also
-    ``discriminator_loss(refined, batch)``. A scene model (``batch_kind = "scene"``) instead
-    has ``forward_batch(batch)``, ``loss(output, batch)`` and ``estimate_poses(output,
-    batch)`` (an :class:`~prgcn_modules.adapters.pvn3d.InstancePoses`), and no ``prn`` or
-    ``discriminator``. What is checked here: the type, the forward signature (object models)
-    and the attributes; the outputs are the model's to get right.
+    The contract (docs/plugins.md, "The model contract"): an ``nn.Module`` whose
+    ``batch_kind`` (default ``"object"``) names a registered task, and that keeps what that
+    task needs of it (:meth:`~prgcn_modules.engine.task.Task.contract_problems`). An object
+    model (:class:`prgcn_modules.engine.train.TrainableModel`): a ``forward`` that takes
+    ``(rgb_crop, choose, points, obj_index, crop_sizes=...)`` (:func:`forward_batch`) and
+    returns an output with ``rotation`` ``(B, 3, 3)``, ``translation`` ``(B, 3)``,
+    ``confidence`` ``(B, N)`` and ``refined`` (a PRNOutput or None); a ``loss(output,
+    batch)`` returning a NamedTuple with ``total`` and ``pose``; ``prn`` (a module or None) —
+    when a module, also ``prn_loss(prn_output, batch)``; ``discriminator`` (a module or None)
+    — when a module, also ``discriminator_loss(refined, batch)``. A model of another kind
+    keeps its task's contract instead (a frame model: ``forward_batch(batch)``,
+    ``loss(output, batch)``, ``estimate_poses(output, batch)``). What is checked here: the
+    type and what the task checks (signatures, attributes); the outputs are the model's to
+    get right.
 
     Args:
         model: what a models-registry factory returned.
@@ -135,42 +129,13 @@ def check_trainable_model(model: Any, *, name: str = "model", where: str = "") -
         where: where the factory is defined and who registered it, for the message.
     """
     problems = []
-    kind = getattr(model, "batch_kind", "object")
+    kind = getattr(model, "batch_kind", DEFAULT_TASK)
     if not isinstance(model, torch.nn.Module):
         problems.append(f"it is a {type(model).__name__}, not a torch.nn.Module")
-    elif kind not in BATCH_KINDS:
-        problems.append(f"its batch_kind is {kind!r}, not one of {list(BATCH_KINDS)}")
-    elif kind == "scene":
-        problems += _scene_contract_problems(model)
+    elif kind not in (kinds := task_names()):
+        problems.append(f"its batch_kind is {kind!r}, not one of {list(kinds)}")
     else:
-        try:
-            inspect.signature(model.forward).bind(*INPUT_KEYS, crop_sizes=None)
-        except TypeError as error:
-            problems.append(
-                "its forward cannot be called as forward(rgb_crop, choose, points, obj_index, "
-                f"crop_sizes=...): {error}"
-            )
-        except ValueError:  # a builtin without a signature: let the call decide
-            pass
-        if not callable(getattr(model, "loss", None)):
-            problems.append("it has no method loss(output, batch)")
-        prn = getattr(model, "prn", None)
-        if prn is not None:
-            if not callable(prn):
-                problems.append(f"its prn is a {type(prn).__name__}, neither a module nor None")
-            if not callable(getattr(model, "prn_loss", None)):
-                problems.append("it has a prn but no method prn_loss(prn_output, batch)")
-        discriminator = getattr(model, "discriminator", None)
-        if discriminator is not None:
-            if not isinstance(discriminator, torch.nn.Module):
-                problems.append(
-                    f"its discriminator is a {type(discriminator).__name__}, neither a "
-                    "module nor None"
-                )
-            if not callable(getattr(model, "discriminator_loss", None)):
-                problems.append(
-                    "it has a discriminator but no method discriminator_loss(refined, batch)"
-                )
+        problems += get_task(kind).contract_problems(model)
     if problems:
         source = f" ({where})" if where else ""
         raise PluginError(
@@ -186,17 +151,18 @@ INPUT_KEYS = ("rgb_crop", "choose", "points", "obj_index")
 
 
 def forward_batch(model: Any, batch: Mapping[str, torch.Tensor]) -> Any:
-    """``model(rgb_crop, choose, points, obj_index, crop_sizes=crop_size)`` on a collated batch.
+    """The model's output for a collated batch, as its task runs it
+    (:meth:`~prgcn_modules.engine.task.Task.forward`); every engine call site runs the model
+    through this.
 
-    Every engine call site runs the model through this, so each crop's valid size
-    (``batch["crop_size"]`` ``(B, 2)``, from :func:`prgcn_modules.data.samples.collate`) reaches
-    the texture encoder and a sample's output does not depend on the padding its batch-mates
-    impose. A batch without ``crop_size`` passes ``crop_sizes=None`` (the whole crop valid).
-    A scene model (``batch_kind = "scene"``) is called as ``model.forward_batch(batch)``.
+    An object model is called as ``model(rgb_crop, choose, points, obj_index,
+    crop_sizes=crop_size)``, so each crop's valid size (``batch["crop_size"]`` ``(B, 2)``, from
+    :func:`prgcn_modules.data.samples.collate`) reaches the texture encoder and a sample's
+    output does not depend on the padding its batch-mates impose (a batch without
+    ``crop_size`` passes ``crop_sizes=None``: the whole crop valid). A frame model is called
+    as ``model.forward_batch(batch)``.
     """
-    if getattr(model, "batch_kind", "object") == "scene":
-        return model.forward_batch(batch)
-    return model(*(batch[key] for key in INPUT_KEYS), crop_sizes=batch.get("crop_size"))
+    return model_task(model).forward(model, batch)
 
 
 def build_model(

@@ -1,5 +1,5 @@
-"""Scoring scene models (batch kind ``"scene"``, e.g. PVN3D-style): one record per object
-instance, the instances found, the masks' IoU (:func:`evaluate_scene_model`).
+"""Scoring frame models (the scene task's, e.g. PVN3D-style: one whole frame per sample): one
+record per object instance, the instances found, the masks' IoU (:func:`evaluate_scene_model`).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from .scoring import (
 )
 
 # --------------------------------------------------------------------------------------------
-# scene models (batch_kind "scene", e.g. PVN3D-style): one record per object instance
+# frame models (e.g. PVN3D-style): one record per object instance
 
 
 def _scene_rows(
@@ -105,7 +105,7 @@ def evaluate_scene_model(
     baseline: Predictor | None = None,
     targets: Mapping[tuple[int, int, int], int] | None = None,
 ) -> EvaluationResult:
-    """Score a scene model (``batch_kind = "scene"``) per object instance, as
+    """Score a frame model (``forward_batch``, ``estimate_poses``) per object instance, as
     :func:`evaluate_predictions` scores an object model: the same records, report, estimates.
 
     For every frame the model runs once (``model.forward_batch``) and

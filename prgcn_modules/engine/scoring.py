@@ -206,6 +206,24 @@ class EachInstanceOnce:
         return BadSample(index, f"{reason}: instance {index} yields no sample")
 
 
+def evaluation_loader(dataset: Any, config: Any, collate_fn: Callable[..., Any]) -> Any:
+    """The loader an evaluation reads ``dataset`` through (every task's): every instance once,
+    in order (:class:`EachInstanceOnce`), a sample that fails skipped and counted
+    (``eval.batch_size``, ``data.num_workers``, the run config ``config``'s)."""
+    from .data import ResumableSampler, SafeDataset, make_loader
+
+    safe = SafeDataset(EachInstanceOnce.wrap(dataset), seed=config.train.seed)
+    sampler = ResumableSampler(len(safe), seed=config.train.seed, shuffle=False)
+    return make_loader(
+        safe,
+        sampler,
+        batch_size=config.eval.batch_size,
+        collate_fn=collate_fn,
+        num_workers=config.data.num_workers,
+        drop_last=False,
+    )
+
+
 def unwrap_sample(item: Any, reasons: dict[str, int]) -> tuple[Any, int]:
     """``(batch, skipped count)`` of a collated batch or a :class:`~.data.LoadedBatch`; the
     skipped items' reasons are counted into ``reasons``."""

@@ -186,20 +186,22 @@ def keep_targets(dataset: Any, targets: Sequence[Any]) -> list[tuple[Any, Any]]:
 def load_segmenter(
     path: str | os.PathLike[str], *, device: torch.device | str = "cpu", what: str = "eval.masks"
 ):
-    """``(segment, obj_ids)`` of a trained scene model (``eval.masks: segmenter:PATH``, and
-    ``prgcn infer --segmenter``; ``what`` names the setting in the errors).
+    """``(segment, obj_ids)`` of a trained model that segments a frame (``eval.masks:
+    segmenter:PATH``, and ``prgcn infer --segmenter``; ``what`` names the setting in the
+    errors).
 
     ``path`` is a run folder (its ``model.pt``) or a model file of a model with a semantic
-    head (``model.type`` ``pvn3d`` or ``pvn3d+mmfgcn``); ``segment(rgb, depth, K)`` runs
-    :func:`~prgcn_modules.adapters.pvn3d.segment_frame` on the run's ``data.n_scene`` points
-    (labels spread to every valid pixel, ``fill="nearest"``).
+    head (``model.type`` ``pvn3d`` or ``pvn3d+mmfgcn``); ``segment(rgb, depth, K)`` is what
+    the model's task gives (:meth:`~prgcn_modules.engine.task.Task.segmenter`: for the
+    PVN3D-style models, :func:`~prgcn_modules.adapters.pvn3d.segment_frame` on the run's
+    ``data.n_scene`` points, labels spread to every valid pixel).
 
     Raises:
         ConfigError: no such file, or a model without a semantic head.
     """
-    from ..adapters.pvn3d import PVN3DPoseModel, segment_frame
     from ..errors import ConfigError
     from .models import load_trained_model
+    from .task import model_task
 
     path = Path(path)
     file = path / "model.pt" if path.is_dir() else path
@@ -209,23 +211,13 @@ def load_segmenter(
             "model.pt; train one with `prgcn train --set model.type=pvn3d`"
         )
     model, state, config = load_trained_model(file, device=device)
-    if not isinstance(model, PVN3DPoseModel):
+    segment = model_task(model).segmenter(model, config)
+    if segment is None:
         raise ConfigError(
             f"{what}: segmenter {file} holds a {config.model.get('type', 'prgcn')!r} model, "
             "which has no semantic head; give a pvn3d or pvn3d+mmfgcn run"
         )
-    n_scene = config.data.n_scene
-
-    def segment(rgb, depth, K) -> torch.Tensor:
-        return segment_frame(model, rgb, depth, K, n_scene=n_scene, seed=config.train.seed)
-
     return segment, list(state["objects"]["obj_ids"])
-
-
-
-
-
-
 
 
 def remap_obj_index(batches: Iterable[Any], obj_ids: Sequence[int]) -> Iterable[Any]:

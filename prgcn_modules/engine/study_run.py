@@ -184,17 +184,18 @@ def _evaluate_reused(config: RunConfig, source_dir: Path, run_dir: Path, print_f
 
 
 def _finding(config: RunConfig, evaluation: Any) -> tuple[float | None, float | None]:
-    """``(found rate, mask IoU)`` in percent of one evaluation: for a scene model or an object
-    model on a segmenter's masks (None, None for ground-truth masks, where nothing is found)."""
+    """``(found rate, mask IoU)`` in percent of one evaluation: for a model that finds the
+    objects itself (its task's ``finds_objects``: a scene model) or an object model on a
+    segmenter's masks (None, None for ground-truth masks, where nothing is found)."""
     from .config import segmenter_path
-    from .models import registered_batch_kind
+    from .models import registered_task
 
     iou = getattr(evaluation, "mask_iou", None)
     mask_iou = None if iou is None else float(iou) * 100.0
-    scene = registered_batch_kind(config) == "scene"
+    finds = registered_task(config).finds_objects
     segmented = segmenter_path(getattr(config.eval, "masks", "gt")) is not None
     instances = len(evaluation.records)
-    if not (scene or segmented) or instances == 0:
+    if not (finds or segmented) or instances == 0:
         return None, mask_iou
     missed = int(getattr(evaluation, "missed", 0) or 0)
     return 100.0 * (1.0 - missed / instances), mask_iou

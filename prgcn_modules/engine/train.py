@@ -55,9 +55,11 @@ from .distributed import (
     barrier,
     broadcast_object,
 )
+from .object_task import TrainableModel
 from .schedule import LR_SCHEDULES, PHASES, WARMUP_SHARE, learning_rate_factor, phase_of_epoch
 from .signals import TrainingInterrupted
-from .trainer import StepInfo, TrainableModel, Trainer, TrainSummary
+from .summary import StepInfo, TrainSummary
+from .trainer import Trainer
 from .validation import build_validation
 
 __all__ = [
@@ -140,18 +142,12 @@ def run_training(
     Returns:
         ``(TrainSummary, EvaluationResult | None)``.
     """
-    from .datasets import (
-        batch_kind,
-        ensure_dataset,
-        object_metadata,
-        open_bop,
-        open_sample_dataset,
-        sample_collate,
-    )
+    from .datasets import batch_kind, ensure_dataset, object_metadata, open_bop
     from .distributed import init_distributed, shutdown_distributed
     from .models import build_model, registered_batch_kind
     from .runlog import write_run_info
     from .seeding import seed_everything
+    from .task import get_task
 
     if config.train.deterministic:
         make_deterministic()
@@ -182,9 +178,8 @@ def run_training(
         root = ensure_dataset(config.data, context=context, progress=config.train.progress)
         bop = open_bop(root, config.data.train_split, config.data)
         kind = registered_batch_kind(config)
-        dataset = open_sample_dataset(
-            bop, config.data, train=True, seed=config.train.seed, kind=kind
-        )
+        task = get_task(kind)
+        dataset = task.dataset(bop, config.data, train=True, seed=config.train.seed)
         index_stats = getattr(dataset, "index_stats", None)
         talk(
             f"training data: {root} [{config.data.train_split}], {len(bop)} frames, "
@@ -195,11 +190,7 @@ def run_training(
 
         objects = object_metadata(bop, seed=config.train.seed)
         objects["mean_rotations"] = training_mean_rotations(bop)  # the trivial baseline's
-        if kind == "scene":  # the voting targets, for infer without the dataset
-            from ..adapters.pvn3d import keypoint_table
-
-            table = keypoint_table(dataset.keypoints, bop.obj_ids)
-            objects["keypoints"], objects["centres"] = table
+        objects.update(task.metadata(dataset, bop))  # e.g. a frame model's voting targets
         metadata = {
             "objects": objects,
             "dataset": {"root": str(root), "split": config.data.train_split},
@@ -225,7 +216,7 @@ def run_training(
                     "resume": None if resume is None else str(resume),
                 },
             )
-        collate = sample_collate(kind)
+        collate = task.collate_fn()
 
         validate = None
         if config.train.val_samples > 0 and context.is_main:

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple, Protocol
+from typing import Any
 
 import torch
 import torch.distributed as dist
@@ -34,97 +34,14 @@ from .distributed import (
     barrier,
     resolve_device,
 )
-from .runlog import MetricsLog, Progress, TensorBoardSink, format_seconds, format_table
+from .runlog import MetricsLog, Progress, TensorBoardSink, format_seconds
 from .schedule import LR_SCHEDULES, learning_rate_factor, phase_of_epoch
 from .seeding import capture_rng_state, restore_rng_state
 from .signals import SignalWatch, TrainingInterrupted
 from .step import StepModule, make_adam, move_batch, set_frozen_norm
+from .summary import StepInfo, TrainSummary
 
 _SHOWN = ("total", "pose", "prn", "chamfer", "discriminator")  # in the per-epoch line
-
-
-class TrainableModel(Protocol):
-    """What :class:`Trainer` needs from a model (:class:`prgcn_modules.nn.prgcn.PRGCN` has it).
-
-    - ``model(rgb_crop, choose, points, obj_index, crop_sizes=batch["crop_size"])`` (the
-      keyword None when the batch has no ``crop_size``; :func:`~.build.forward_batch`) → an
-      output with ``.refined`` (a :class:`~prgcn_modules.nn.prn.PRNOutput`, or None without
-      PRN);
-    - ``model.loss(output, batch)`` → a NamedTuple with ``total`` (L = L_pose + mu L_prn) and
-      ``pose`` (L_pose) and further scalar parts (logged);
-    - ``model.prn``: the PRN submodule, or None — the PRN phase calls ``model.prn(points)``
-      and ``model.prn_loss(prn_output, batch)`` → a NamedTuple with ``loss`` (L_prn, the same
-      as inside ``model.loss``) and further scalar parts;
-    - ``model.discriminator`` (None without PRN) and ``model.discriminator_loss(refined,
-      batch)``, ``refined`` the (detached) PRNOutput of the generator step.
-
-    With ``train.bf16`` the forward passes run under autocast and the three losses get their
-    outputs as they come (bf16): they are the model's to compute in float32 (PRGCN's do).
-
-    A *scene model* (``batch_kind = "scene"``, e.g. ``pvn3d``) is fed
-    :func:`~prgcn_modules.data.scene.collate_scenes` batches instead: ``model.forward_batch(batch)``
-    → its output, ``model.loss(output, batch)`` as above, ``model.estimate_poses(output,
-    batch)`` → one pose per instance row (evaluation, inference), and ``prn`` /
-    ``discriminator`` None (:func:`~prgcn_modules.engine.models.check_trainable_model`,
-    docs/plugins.md).
-    """
-
-
-class StepInfo(NamedTuple):
-    """Passed to ``on_step_end`` callbacks after every optimiser step."""
-
-    epoch: int
-    step_in_epoch: int
-    global_step: int
-    phase: str
-    kind: str  # "prn", "pose" or "joint": what this step trained
-    losses: dict[str, float]
-    samples: int
-
-
-@dataclass
-class TrainSummary:
-    """What a :meth:`Trainer.fit` call did."""
-
-    output_dir: Path
-    epochs_completed: int
-    global_step: int
-    samples_seen: int
-    seconds: float
-    samples_per_second: float
-    last_losses: dict[str, float]
-    skipped_samples: int
-    skip_reasons: dict[str, int]
-    skip_examples: dict[str, str]  # the first message of each reason
-    nonfinite_steps: int
-    stopped_early: str | None = None  # "time_budget" when it stopped before the last epoch
-    checkpoint: Path | None = None
-    resumed_from: Path | None = None
-    timings: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def ended_by(self) -> str:
-        """``"time budget"`` when the budget stopped the run, else ``"epochs"``."""
-        return "time budget" if self.stopped_early == "time_budget" else "epochs"
-
-    def to_text(self) -> str:
-        rows = [
-            ("epochs completed", self.epochs_completed),
-            ("steps", self.global_step),
-            ("samples seen (this process)", self.samples_seen),
-            ("training time (this process)", format_seconds(self.seconds)),
-            ("throughput", f"{self.samples_per_second:.2f} samples/s"),
-            ("skipped samples", f"{self.skipped_samples} {self.skip_reasons or ''}".strip()),
-            *((f"first {kind}", text[:120]) for kind, text in self.skip_examples.items()),
-            ("skipped steps (non-finite loss)", self.nonfinite_steps),
-        ]
-        rows += [(f"last {key}", f"{value:.5g}") for key, value in self.last_losses.items()]
-        rows.append(("run ended by", self.ended_by))
-        if self.resumed_from:
-            rows.append(("resumed from", str(self.resumed_from)))
-        if self.checkpoint:
-            rows.append(("last checkpoint", str(self.checkpoint)))
-        return format_table(["training", "value"], rows)
 
 
 @dataclass

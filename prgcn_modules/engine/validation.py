@@ -23,25 +23,20 @@ def build_validation(
     kind: str = "object",
 ):
     """``validate(model)`` over the first ``train.val_samples`` samples of the eval split
-    (loaded once; for a scene model, frames), or None without that split. Logs the trivial
-    baseline's level on the same samples once (``{"event": "baseline"}``) for the curves (a
-    scene model: at its first validation, from the same pass)."""
+    (loaded once; for a frame model, frames), or None without that split. Logs the trivial
+    baseline's level on the same samples once (``{"event": "baseline"}``) for the curves
+    (when, the task of ``kind`` decides: :meth:`~prgcn_modules.engine.task.Task.validation`)."""
     from dataclasses import replace
 
-    from .baseline import baseline_predictor
-    from .datasets import open_bop, open_sample_dataset, sample_collate
-    from .evaluate import (
-        evaluate_model,
-        evaluate_predictions,
-        evaluate_scene_model,
-        remap_obj_index,
-    )
+    from .datasets import open_bop
+    from .task import get_task
 
     if not (root / config.data.eval_split).is_dir():
         return None
+    task = get_task(kind)
     bop = open_bop(root, config.data.eval_split, config.data)
-    dataset = open_sample_dataset(bop, config.data, train=False, seed=config.train.seed, kind=kind)
-    collate = sample_collate(kind)
+    dataset = task.dataset(bop, config.data, train=False, seed=config.train.seed)
+    collate = task.collate_fn()
     samples = []
     for index in range(len(dataset)):
         if len(samples) >= config.train.val_samples:
@@ -53,8 +48,7 @@ def build_validation(
     if not samples:
         return None
     size = config.eval.batch_size
-    collated = (collate(samples[i : i + size]) for i in range(0, len(samples), size))
-    eval_config = replace(config.eval, max_samples=None)
+    batches = [collate(samples[i : i + size]) for i in range(0, len(samples), size)]
 
     def metrics(report) -> dict[str, float]:
         return {
@@ -62,46 +56,21 @@ def build_validation(
             "ADD(-S) AUC": report.mean.add_or_adds_auc,
         }
 
-    if kind == "scene":
-        scene_batches = list(collated)
-        pending = [baseline_predictor(objects["mean_rotations"])]
+    def log_baseline(report, count: int) -> None:
+        MetricsLog(trainer_log).write(
+            {"event": "baseline", "samples": count, "metrics": metrics(report)}
+        )
 
-        def validate_scenes(model: nn.Module) -> dict[str, float]:
-            device = next(model.parameters()).device
-            result = evaluate_scene_model(
-                model,
-                scene_batches,
-                objects=objects,
-                device=device,
-                bf16=config.train.bf16,
-                config=eval_config,
-                baseline=pending.pop() if pending else None,
-            )
-            if result.baseline is not None:
-                MetricsLog(trainer_log).write(
-                    {
-                        "event": "baseline",
-                        "samples": len(result.records),
-                        "metrics": metrics(result.baseline),
-                    }
-                )
-            return metrics(result.report)
-
-        return validate_scenes
-    batches = list(remap_obj_index(collated, objects["obj_ids"]))
-
-    baseline = evaluate_predictions(
-        baseline_predictor(objects["mean_rotations"]), batches, config=eval_config
-    )
-    MetricsLog(trainer_log).write(
-        {"event": "baseline", "samples": len(samples), "metrics": metrics(baseline.report)}
+    score = task.validation(
+        batches,
+        objects,
+        config=replace(config.eval, max_samples=None),
+        bf16=config.train.bf16,
+        samples=len(samples),
+        log_baseline=log_baseline,
     )
 
     def validate(model: nn.Module) -> dict[str, float]:
-        device = next(model.parameters()).device
-        result = evaluate_model(
-            model, batches, device=device, bf16=config.train.bf16, config=eval_config
-        )
-        return metrics(result.report)
+        return metrics(score(model))
 
     return validate

@@ -26,8 +26,7 @@ FOLDERS = {
 }
 
 #: The layers, lowest first. A module may import its own layer and the layers below it, never
-#: one above. The longest matching prefix names a module's layer (``engine.build`` is not in
-#: ``engine``'s layer but above it).
+#: one above. The longest matching prefix names a module's layer.
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     # what everything may use: the package root (version, lazy exports), errors, the input
     # checks, atomic files, the generic registry class, the hook specifications
@@ -46,10 +45,12 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("data", ("data",)),
     # host pipelines with PRN / MMF-GCN put in, glue for host codebases
     ("hosts", ("adapters", "integrations")),
-    # training, evaluation, inference, studies; the engine may use the hosts (the scene models)
+    # training, evaluation, inference, studies, the tasks interface and the object task; the
+    # engine never imports the hosts (test_the_engine_never_imports_the_hosts)
     ("engine", ("engine",)),
-    # engine.build: the built-in plugin and the factories it registers (above the engine)
-    ("builtin plugin", ("engine.build",)),
+    # the built-in plugin: the factories it registers, the scene task (above the engine: they
+    # use the hosts and the engine)
+    ("builtin plugin", ("builtin",)),
     ("cli", ("cli",)),
 ]
 
@@ -218,6 +219,19 @@ def test_no_import_from_a_lower_layer_to_a_higher_one():
     assert not upward, "imports that reach up a layer:\n" + "\n".join(upward)
 
 
+def test_the_engine_never_imports_the_hosts():
+    """What differs between kinds of model is in their tasks: the engine reaches a host's
+    pieces (the PVN3D-style scene task's) through the tasks registry, never by an import."""
+    hosts = (f"{PACKAGE}.adapters", f"{PACKAGE}.integrations")
+    found = [
+        repr(item)
+        for item in IMPORTS
+        if item.source.startswith(f"{PACKAGE}.engine")
+        and any(item.target == h or item.target.startswith(h + ".") for h in hosts)
+    ]
+    assert not found, "the engine imports a host:\n" + "\n".join(found)
+
+
 def _is_private(name: str) -> bool:
     return name.startswith("_") and not name.startswith("__")
 
@@ -277,7 +291,8 @@ def test_no_private_attribute_of_an_imported_module():
     ("low", "high"),
     [
         ("prgcn_modules.registry", "prgcn_modules.plugins"),
-        ("prgcn_modules.plugins", "prgcn_modules.engine.build"),
+        ("prgcn_modules.plugins", "prgcn_modules.builtin.plugin"),
+        ("prgcn_modules.engine.task", "prgcn_modules.builtin.scene"),
         ("prgcn_modules.export", "prgcn_modules.engine.commands"),
         ("prgcn_modules.adapters.densefusion", "prgcn_modules.engine.checkpoint"),
         ("prgcn_modules.nn.prgcn", "prgcn_modules.data.bop"),

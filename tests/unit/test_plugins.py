@@ -13,8 +13,8 @@ import torch
 
 import prgcn_modules
 from prgcn_modules import hookimpl, hookspecs, plugins
+from prgcn_modules.builtin import BUILTIN_PLUGIN
 from prgcn_modules.cli import main
-from prgcn_modules.engine.build import BUILTIN_PLUGIN
 from prgcn_modules.errors import DuplicateModuleError, PluginError
 from prgcn_modules.plugins import (
     KINDS,
@@ -52,6 +52,7 @@ BUILTIN_NAMES = {
     ],
     "adapters": ["densefusion", "pvn3d"],
     "datasets": ["bop", "synthetic"],
+    "tasks": ["object", "scene"],
 }
 
 
@@ -308,7 +309,7 @@ def test_prgcn_plugins_lists_plugins_and_names(capsys):
     assert "\nadapters (3):\n" in out
     assert f"\n  toy_adapter  runtime  {ToyAdapter.__module__}.ToyAdapter\n" in out
     assert "\nmodels (8):\n  densefusion " in out
-    assert "builtin  prgcn_modules.engine.build.build_dgcnn_baseline\n" in out
+    assert "builtin  prgcn_modules.builtin.factories.build_dgcnn_baseline\n" in out
     for kind in KINDS:
         for name in BUILTIN_NAMES[kind]:
             assert f"\n  {name} " in out
