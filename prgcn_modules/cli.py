@@ -265,8 +265,8 @@ def run_render_depth(args: argparse.Namespace) -> int:
 
 _STUDY_NAMES = ("ablation", "generalization", "segmentation", "prn-loss")  # configs/studies
 
-_STUDY_EPILOG = """studies (configs/studies/*.yaml; prgcn study --list shows each one's variants and the
-paper's numbers):
+_STUDY_EPILOG = """studies (configs/studies/*.yaml; prgcn study --list shows each one's variants
+and the paper's numbers):
   ablation        Table 5: DGCNN baseline, + PRN, + MMF-GCN, full PR-GCN; ADD(-S)
   generalization  Table 6: DenseFusion-style and PVN3D-style hosts with and without PRN /
                   MMF-GCN; ADD-S AUC and ADD-S < 2 cm

@@ -28,7 +28,8 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="FILE",
-        help="a YAML or JSON run configuration (nesting as RunConfig)",
+        help="a YAML or JSON run configuration (nesting as RunConfig), or a shipped recipe "
+        "by name (demo, demo-quick, lmo; docs/engine.md, Recipes)",
     )
     parser.add_argument(
         "--set",

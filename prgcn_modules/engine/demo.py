@@ -2,9 +2,10 @@
 
 With no arguments, on a fresh machine: the synthetic BOP dataset of the demo's recipe
 (``configs/demo.yaml``, shipped with the package; :data:`DEMO_CONFIG`; built-in procedural
-objects, rendered depth with sensor noise) is generated once into the user's cache folder (``$XDG_CACHE_HOME/prgcn_modules`` or ``~/.cache/prgcn_modules``), PR-GCN
-trains under a time budget (7.5 minutes of training on 2 CPU cores; ``--quick``: about one
-minute, for CI), then it is evaluated on the test split and the per-object table is printed.
+objects, rendered depth with sensor noise) is generated once into the user's cache folder
+(``$XDG_CACHE_HOME/prgcn_modules`` or ``~/.cache/prgcn_modules``), PR-GCN trains under a time
+budget (7.5 minutes of training on 2 CPU cores; ``--quick``: about one minute, for CI), then it
+is evaluated on the test split and the per-object table is printed.
 The output folder (default ``out/demo``) holds the run's config, checkpoints, metrics log,
 ``model.pt``, ``eval/`` (report md/csv/json, accuracy plots, BOP19 CSV) and ``report.md``, a
 short summary that says what was measured.
