@@ -37,12 +37,13 @@ from typing import Any, TypeVar
 
 from ..errors import ConfigError
 from ..io import atomic_write_text
-from .config_files import merge_into, read_config_file
+from .config_files import merge_into, read_config_file, shipped_recipes_dir
 
 __all__ = [
     "DEFAULT_MODEL_TYPE",
     "cpu_has_native_bf16",
     "resolve_auto_bf16",
+    "read_shipped_recipe",
     "SynthConfig",
     "DataConfig",
     "OptimConfig",
@@ -486,6 +487,12 @@ def load_config(
         merge_into(data, read_config_file(path))
     data = apply_overrides(data, overrides)
     return config_from_dict(cls, resolve_auto_bf16(data))
+
+
+def read_shipped_recipe(name: str) -> dict[str, Any]:
+    """The shipped recipe ``name`` (a file of ``configs/``, e.g. ``"demo.yaml"``) as a mapping,
+    its ``base`` files merged and ``train.bf16: auto`` resolved for this machine."""
+    return resolve_auto_bf16(read_config_file(shipped_recipes_dir() / name))
 
 
 AUTO = "auto"

@@ -21,6 +21,7 @@ package ``prgcn_modules.configs``: ``prgcn train --config demo`` reads the same 
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -93,7 +94,20 @@ def _locate(name: Any, here: Path | None, named_by: str) -> Path:
     )
 
 
+_PARSED: dict[tuple[str, int, int], dict[str, Any]] = {}
+"""Files already parsed, by (path, mtime, size): a study's variants name the same ``base``
+files again and again (the four shipped studies parse 6 files, not 19)."""
+
+
 def _parse(path: Path) -> dict[str, Any]:
+    stat = path.stat()
+    key = (str(path), stat.st_mtime_ns, stat.st_size)
+    if key not in _PARSED:
+        _PARSED[key] = _parse_text(path)
+    return copy.deepcopy(_PARSED[key])  # callers may change what they get
+
+
+def _parse_text(path: Path) -> dict[str, Any]:
     text = path.read_text(encoding="utf-8")
     suffix = path.suffix.lower()
     try:
@@ -109,8 +123,8 @@ def _parse(path: Path) -> dict[str, Any]:
                     raise ConfigError(
                         f"reading {path} needs PyYAML (pip install pyyaml)"
                     ) from error
-            else:
-                data = yaml.safe_load(text)
+            else:  # libyaml's parser where PyYAML has it: the same result, several times faster
+                data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
         else:
             raise ConfigError(f"config file {path} must end in .yaml, .yml or .json")
     except ConfigError:

@@ -23,8 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ..io import atomic_write_text
-from .config import RunConfig, load_config, resolve_auto_bf16
-from .config_files import read_config_file, shipped_recipes_dir
+from .config import RunConfig, load_config, read_shipped_recipe
 from .datasets import ensure_dataset, synth_dataset_path
 from .runlog import format_seconds, format_table
 
@@ -45,13 +44,9 @@ QUICK_RECIPE = "demo-quick.yaml"
 """``--quick``: ``configs/demo-quick.yaml``, the same pipeline in about a minute."""
 
 
-def _recipe(name: str) -> dict[str, Any]:
-    return resolve_auto_bf16(read_config_file(shipped_recipes_dir() / name))
-
-
-DEMO_CONFIG: dict[str, Any] = _recipe(DEMO_RECIPE)
+DEMO_CONFIG: dict[str, Any] = read_shipped_recipe(DEMO_RECIPE)
 """The demo's recipe as read (``train.bf16: auto`` resolved for this machine)."""
-QUICK_CONFIG: dict[str, Any] = _recipe(QUICK_RECIPE)
+QUICK_CONFIG: dict[str, Any] = read_shipped_recipe(QUICK_RECIPE)
 """The ``--quick`` recipe as read: the demo's, with its own smaller dataset and epochs."""
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from .config import resolve_auto_bf16
+from .config import read_shipped_recipe
 from .config_files import read_config_file, resolve_bases, shipped_recipes_dir
 
 LEARN_MARGIN = 5.0
@@ -279,9 +279,7 @@ STUDY_RUNS_RECIPE = "study-runs.yaml"
 
 STUDY_BASE_CONFIG: dict[str, Any] = {
     key: value
-    for key, value in resolve_auto_bf16(
-        read_config_file(shipped_recipes_dir() / STUDY_RUNS_RECIPE)
-    ).items()
+    for key, value in read_shipped_recipe(STUDY_RUNS_RECIPE).items()
     if key in ("data", "train", "eval")  # each variant sets its own model and output folder
 }
 """The base of every study run (``configs/study-runs.yaml``): the demo's dataset and training

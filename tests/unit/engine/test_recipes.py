@@ -254,3 +254,12 @@ def test_the_study_file_in_the_docs_loads(tmp_path):
     study = load_study(_write(tmp_path / "k-sizes.yaml", block))
     assert [v.name for v in study.variants] == ["k16", "k8"]
     assert study.variant("k8").model == {**DEMO_CONFIG["model"], "type": "prgcn", "k": 8}
+
+
+def test_a_file_read_again_is_an_independent_copy_and_an_edited_file_is_reread(tmp_path):
+    path = _write(tmp_path / "r.yaml", "train: {epochs: 3}\n")
+    first = read_config_file(path)
+    first["train"]["epochs"] = 99  # changing what a read returned changes no later read
+    assert read_config_file(path) == {"train": {"epochs": 3}}
+    _write(path, "train: {epochs: 40}\n")  # another size: read again, not the parse kept
+    assert read_config_file(path) == {"train": {"epochs": 40}}
